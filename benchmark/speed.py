@@ -1,0 +1,123 @@
+"""Env throughput: FactoryNav steps/s with RGB-D observations against the raw-SAPIEN ceiling.
+
+The ceiling is the very same SAPIEN scene the env built (same meshes, camera, physics rate),
+stepped and rendered with no ManiSkill or FactoryNav code in the loop: what is left between the
+two is per-step Python overhead.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class SpeedReport:
+    task_id: str
+    steps: int
+    raw_sapien_steps_per_s: float
+    one_env_steps_per_s: float
+    vector_envs: int
+    vector_steps_per_s: float | None
+
+    @property
+    def one_env_vs_raw(self) -> float:
+        return self.one_env_steps_per_s / self.raw_sapien_steps_per_s
+
+    @property
+    def vector_vs_one(self) -> float | None:
+        return None if self.vector_steps_per_s is None else self.vector_steps_per_s / self.one_env_steps_per_s
+
+    def to_markdown(self) -> str:
+        rows = [("raw SAPIEN, same scene (5 physics sub-steps + render + read RGB-D)", self.raw_sapien_steps_per_s, "1.00x raw"),
+                ("FactoryNav env, 1 env", self.one_env_steps_per_s, f"{self.one_env_vs_raw:.2f}x raw")]
+        if self.vector_steps_per_s is not None:
+            rows.append((f"FactoryNav, {self.vector_envs} envs (AsyncVectorEnv), total", self.vector_steps_per_s,
+                         f"{self.vector_vs_one:.2f}x one env"))
+        out = [f"| {self.task_id}, {self.steps} steps | steps/s | ratio |", "|---|---:|---:|"]
+        out += [f"| {a} | {b:.0f} | {c} |" for a, b, c in rows]
+        return "\n".join(out)
+
+
+def _policy(rng, n=None):
+    shape = (2,) if n is None else (n, 2)
+    a = rng.uniform([0.0, -1.0], [0.6, 1.0], size=shape).astype(np.float32)
+    return a
+
+
+def raw_sapien_rate(env, steps: int, seed: int = 0) -> float:
+    """Step + render the env's own SAPIEN scene directly: per step, set the three base joints'
+    velocity targets from the same random policy, 5 physics sub-steps, render, read RGB and depth."""
+    base = env.unwrapped
+    scene = base.scene.sub_scenes[0]
+    cam = base._sensors["first_person"].camera._render_cameras[0]
+    substeps = base._sim_steps_per_control
+    jx, jy, jw = (j._objs[0] for j in base.agent.robot.active_joints[:3])
+    yaw_joint = jw
+    rng = np.random.default_rng(seed)
+
+    def one_step():
+        v, w = _policy(rng)
+        yaw = yaw_joint.get_child_link().entity.pose.to_transformation_matrix()
+        c, s = yaw[0, 0], yaw[1, 0]
+        jx.set_drive_velocity_target(float(v * c))
+        jy.set_drive_velocity_target(float(v * s))
+        jw.set_drive_velocity_target(float(w))
+        for _ in range(substeps):
+            scene.step()
+        scene.update_render()
+        cam.take_picture()
+        cam.get_picture("Color")
+        cam.get_picture("PositionSegmentation")
+
+    for _ in range(5):
+        one_step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        one_step()
+    return steps / (time.perf_counter() - t0)
+
+
+def env_rate(env, steps: int, seed: int = 0) -> float:
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    for _ in range(5):
+        env.step(_policy(rng))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(_policy(rng))
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - t0)
+
+
+def vector_rate(task_id: str, num_envs: int, steps: int, seed: int = 0) -> float:
+    from factorynav.tasks import make_vec_env
+
+    venv = make_vec_env(task_id, num_envs)
+    try:
+        rng = np.random.default_rng(seed)
+        venv.reset(seed=seed)
+        for _ in range(5):
+            venv.step(_policy(rng, num_envs))
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            venv.step(_policy(rng, num_envs))  # autoreset inside the vector env
+        return steps * num_envs / (time.perf_counter() - t0)
+    finally:
+        venv.close()
+
+
+def measure(task_id: str = "FactoryNav-Region1-v0", steps: int = 1000, vector_envs: int = 2) -> SpeedReport:
+    from factorynav.tasks import make_env
+
+    env = make_env(task_id)
+    try:
+        one = env_rate(env, steps)
+        raw = raw_sapien_rate(env, steps)
+    finally:
+        env.close()
+    vec = vector_rate(task_id, vector_envs, steps // vector_envs) if vector_envs > 1 else None
+    return SpeedReport(task_id, steps, raw, one, vector_envs, vec)

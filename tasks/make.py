@@ -1,0 +1,94 @@
+"""Making tasks: a plain gymnasium env (numpy, unbatched) or a vector of them.
+
+`gym.make(task_id, ...)` gives the ManiSkill env itself (batched torch tensors, GPU-ready);
+`make_env` wraps it for the standard gymnasium API, which is what agents and the evaluator use.
+"""
+
+from __future__ import annotations
+
+import difflib
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from factorynav.tasks.registration import TASKS
+
+
+class GymnasiumEnv(gym.Wrapper):
+    """The standard gymnasium API over a one-env ManiSkill FactoryNav env: numpy, unbatched.
+
+    Like ManiSkill's CPUGymWrapper, but converts only FactoryNav's known keys, which keeps the
+    per-step overhead small next to rendering.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        base = env.unwrapped
+        if base.num_envs != 1 or base.gpu_sim_enabled:
+            raise ValueError("GymnasiumEnv wraps one CPU env; use make_vec_env for parallel envs")
+        self.observation_space = base.single_observation_space
+        self.action_space = base.single_action_space
+
+    @staticmethod
+    def _obs(obs: dict) -> dict:
+        return {k: v[0].numpy() for k, v in obs.items()}
+
+    @staticmethod
+    def _info(info: dict) -> dict:
+        return {k: (v[0].item() if isinstance(v, torch.Tensor) and v.ndim == 1 else
+                    v[0].numpy() if isinstance(v, torch.Tensor) else v) for k, v in info.items()}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return (self._obs(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info(info))
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._obs(obs), self._info(info)
+
+    def render(self):
+        frame = self.env.render()
+        if isinstance(frame, torch.Tensor):
+            frame = frame[0].cpu().numpy()
+        return np.asarray(frame)
+
+
+def task_ids() -> list[str]:
+    return list(TASKS)
+
+
+def check_task_id(task_id: str) -> str:
+    if task_id not in TASKS:
+        near = difflib.get_close_matches(str(task_id), TASKS, n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise ValueError(f"unknown task {task_id!r}{hint}; accepted: {list(TASKS)}")
+    return task_id
+
+
+def make_env(task_id: str, split: str = "train", **kwargs) -> gym.Env:
+    """One env on the CPU backend with numpy observations, e.g. for `check_env` or an agent."""
+    check_task_id(task_id)
+    env = gym.make(task_id, split=split, num_envs=1, sim_backend="physx_cpu", **kwargs)
+    return GymnasiumEnv(env)
+
+
+def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend: str = "physx_cpu",
+                 **kwargs):
+    """`num_envs` parallel envs: worker processes on the CPU, or one batched GPU scene.
+
+    CPU: a gymnasium `AsyncVectorEnv` of `make_env`s (call it under `if __name__ == "__main__":`).
+    GPU (`sim_backend="physx_cuda"`): ManiSkill's vector env over one batched scene.
+    """
+    check_task_id(task_id)
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    if sim_backend in ("physx_cuda", "gpu", "cuda"):
+        from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+        env = gym.make(task_id, split=split, num_envs=num_envs, sim_backend="physx_cuda", **kwargs)
+        return ManiSkillVectorEnv(env, auto_reset=True, ignore_terminations=False)
+    if sim_backend not in ("physx_cpu", "cpu"):
+        raise ValueError(f"unknown sim_backend {sim_backend!r}; accepted: 'physx_cpu', 'physx_cuda'")
+    fns = [lambda: make_env(task_id, split=split, **kwargs) for _ in range(num_envs)]
+    return gym.vector.AsyncVectorEnv(fns, context="forkserver")

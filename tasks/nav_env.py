@@ -1,0 +1,403 @@
+"""The FactoryNav task: point-goal visual navigation in the factory (one env class, five tasks).
+
+ManiSkill3-style: the env's life is in `_load_scene`, `_initialize_episode`, `evaluate` and
+`compute_dense_reward`, and every hook works on batched tensors, so `num_envs > 1` with
+`sim_backend="physx_cuda"` runs the same code. On the CPU backend, `num_envs` is 1 and parallelism
+comes from gymnasium vector envs (`factorynav.tasks.make_vec_env`).
+
+Observation (a dict; shapes per env):
+    rgb            (48, 64, 3) uint8      first-person colour image
+    depth          (24, 32, 1) float32    first-person depth in metres, 0.05..DEPTH_RANGE_M
+                                          (no hit within range reads DEPTH_RANGE_M)
+    target         (2,) float32           target in polar coordinates in the robot frame:
+                                          (distance m, bearing rad in [-pi, pi], counter-clockwise)
+    prev_velocity  (2,) float32           V(t-1): the (linear, angular) velocity last applied
+    prev_reward    (1,) float32           R(t-1): the reward last received (0 after reset)
+Action: (linear m/s in [0, 1], angular rad/s in [-1.5, 1.5]); out-of-range values are clipped,
+wrong shapes and non-finite values are errors.
+Reward: eq. (2) of the paper, see `RewardConfig`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from functools import cached_property
+
+import gymnasium as gym
+import numpy as np
+import sapien
+import torch
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import SimConfig
+
+from factorynav.tasks import episodes as episode_data
+from factorynav.tasks import factory_plan as fp
+from factorynav.tasks import robot as robot_lib
+from factorynav.tasks.occupancy import occupancy_for
+from factorynav.tasks.scene_builder import build_factory
+
+RGB_SHAPE = (48, 64, 3)
+DEPTH_SHAPE = (24, 32, 1)
+DEPTH_RANGE_M = 10.0
+CAMERA_FOVY = 1.0  # rad (57 deg vertical, 72 deg horizontal)
+CONTROL_FREQ = 10
+SIM_FREQ = 50
+TARGET_CUBE_SIZE = 0.4
+TARGET_COLORS = {"train": (0.1, 0.85, 0.1, 1.0), "heldout": (0.95, 0.85, 0.05, 1.0)}
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Eq. (2): r_c on collision; r_a on arrival (distance < c_d); otherwise
+    c_r * (d(t-1) - d(t)) + c_l * v_lin + c_a * v_ang**2 + c_t,
+    with v_lin, v_ang the (clipped) velocity commanded at step t and d the Euclidean distance (m)
+    from the robot's centre to the target. A collision takes precedence over arrival."""
+
+    r_c: float = -10.0  # collision: the episode ends
+    r_a: float = 10.0  # arrival: the episode ends with success
+    c_d: float = 0.5  # arrival radius (m)
+    c_r: float = 2.0  # per metre of progress towards the target
+    c_l: float = 0.02  # per m/s of forward speed
+    c_a: float = -0.05  # per (rad/s)^2 of turning
+    c_t: float = -0.03  # per step (time penalty)
+
+    @classmethod
+    def from_overrides(cls, overrides: dict | None) -> "RewardConfig":
+        overrides = dict(overrides or {})
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(overrides) - set(names))
+        if unknown:
+            raise ValueError(f"unknown reward coefficient(s) {unknown}; accepted: {names}")
+        for k, v in overrides.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"reward coefficient {k!r} must be a finite number, got {v!r}")
+        cfg = cls(**{k: float(v) for k, v in overrides.items()}, **{k: getattr(cls, k) for k in names if k not in overrides})
+        if cfg.c_d <= 0:
+            raise ValueError(f"c_d (the arrival radius) must be positive, got {cfg.c_d}")
+        return cfg
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    task_id: str
+    region: int | None  # None: the whole factory
+    max_episode_steps: int
+
+
+class FactoryNavEnv(BaseEnv):
+    SUPPORTED_ROBOTS = [robot_lib.DiffDriveBase.uid]
+    SUPPORTED_OBS_MODES = ("rgb+depth",)
+    SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
+    task: TaskSpec  # set by each registration (see factorynav.tasks.registration)
+    agent: robot_lib.DiffDriveBase
+
+    def __init__(self, *args, split: str = "train", reward_config: dict | None = None,
+                 episodes_path: str | None = None, plan_seed: int = 0,
+                 robot_uids: str = robot_lib.DiffDriveBase.uid, **kwargs):
+        if split not in episode_data.SPLITS:
+            raise ValueError(f"unknown split {split!r} for {self.task.task_id}; accepted: {list(episode_data.SPLITS)}")
+        obs_mode = kwargs.get("obs_mode") or "rgb+depth"
+        if obs_mode not in self.SUPPORTED_OBS_MODES:
+            raise ValueError(f"unsupported obs_mode {obs_mode!r}; accepted: {list(self.SUPPORTED_OBS_MODES)}")
+        if "reward_mode" in kwargs and kwargs["reward_mode"] not in (None, *self.SUPPORTED_REWARD_MODES):
+            raise ValueError(f"unsupported reward_mode {kwargs['reward_mode']!r}; accepted: {list(self.SUPPORTED_REWARD_MODES)}")
+        if robot_uids != robot_lib.DiffDriveBase.uid:
+            raise ValueError(f"unsupported robot {robot_uids!r}; accepted: {self.SUPPORTED_ROBOTS}")
+        self.split = split
+        self.reward_config = RewardConfig.from_overrides(reward_config)
+        self.plan = fp.build_plan(plan_seed)
+        self.occupancy = occupancy_for(plan_seed)
+        path = episodes_path or episode_data.DEFAULT_EPISODES_PATH
+        self.episodes = episode_data.episodes_for(self.task.task_id, split, path)
+        self.episodes_hash = episode_data.episodes_hash(path)
+        self._episode_index_by_id = {e["episode_id"]: i for i, e in enumerate(self.episodes)}
+        kwargs["obs_mode"] = obs_mode
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # --- configuration ----------------------------------------------------------------------
+    @property
+    def _default_sim_config(self):
+        # sub-scenes on the GPU backend must sit further apart than the factory is wide
+        return SimConfig(sim_freq=SIM_FREQ, control_freq=CONTROL_FREQ, spacing=80)
+
+    @property
+    def _default_sensor_configs(self):
+        return [CameraConfig("first_person", pose=Pose.create_from_pq([0, 0, 0], [1, 0, 0, 0]),
+                             width=RGB_SHAPE[1], height=RGB_SHAPE[0], fov=CAMERA_FOVY, near=0.05,
+                             far=2 * DEPTH_RANGE_M, mount=self.agent.camera_link)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        return [CameraConfig("chase", pose=Pose.create_from_pq([-1.2, 0, 1.0], _pitch_quat(0.45)),
+                             width=320, height=240, fov=1.2, near=0.05, far=60,
+                             mount=self.agent.base_link)]
+
+    # --- scene --------------------------------------------------------------------------------
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose())
+
+    def _load_scene(self, options: dict):
+        self.factory = build_factory(self.scene, self.plan)
+        builder = self.scene.create_actor_builder()
+        h = TARGET_CUBE_SIZE / 2
+        builder.add_box_visual(half_size=[h, h, h],
+                               material=sapien.render.RenderMaterial(base_color=TARGET_COLORS[self.split]))
+        builder.initial_pose = sapien.Pose([0, 0, h])
+        self.target_cube = builder.build_kinematic(name="target_cube")  # visual only: no collision
+        self._ep_start = torch.tensor([e["start"] for e in self.episodes], dtype=torch.float32, device=self.device)
+        self._ep_target = torch.tensor([e["target"] for e in self.episodes], dtype=torch.float32, device=self.device)
+        self._ep_geodesic = torch.tensor([e["geodesic_distance"] for e in self.episodes], dtype=torch.float32, device=self.device)
+        grid = self.occupancy.grid
+        self._region_grid = torch.as_tensor(self.occupancy.region_ids, dtype=torch.int8, device=self.device)
+        self._grid_origin = torch.tensor(grid.origin, dtype=torch.float32, device=self.device)
+        self._grid_res = grid.resolution
+        n = self.num_envs
+        z = lambda *s, dt=torch.float32: torch.zeros(n, *s, dtype=dt, device=self.device)  # noqa: E731
+        self.episode_index = z(dt=torch.long)
+        self.target_xy, self.prev_velocity = z(2), z(2)
+        self.prev_distance, self.distance, self.path_length = z(), z(), z()
+        self.last_reward, self.contact_impulse = z(), z()
+        self.collided, self.arrived = z(dt=torch.bool), z(dt=torch.bool)
+        self._prev_xy = z(2)
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        k = len(env_idx)
+        chosen = options.get("episode_index", options.get("episode_id"))
+        if chosen is None:
+            picks = self._batched_episode_rng[env_idx.cpu().numpy()].randint(0, len(self.episodes))
+            idx = torch.as_tensor(np.asarray(picks).reshape(k), device=self.device)
+        else:
+            idx = torch.as_tensor(self._resolve_episode_choice(chosen, k), device=self.device)
+        self.episode_index[env_idx] = idx
+        start = self._ep_start[idx]
+        qpos = torch.zeros(k, self.agent.robot.max_dof, device=self.device)
+        qpos[:, :3] = start
+        self.agent.robot.set_qpos(qpos)  # set_* on a partial reset writes only env_idx's rows
+        self.agent.robot.set_qvel(torch.zeros_like(qpos))
+        target = self._ep_target[idx]
+        self.target_xy[env_idx] = target
+        pose_p = torch.zeros(k, 3, device=self.device)
+        pose_p[:, :2] = target
+        pose_p[:, 2] = TARGET_CUBE_SIZE / 2
+        self.target_cube.set_pose(Pose.create_from_pq(p=pose_p))
+        d0 = torch.linalg.norm(target - start[:, :2], dim=1)
+        self.distance[env_idx] = d0
+        self.prev_distance[env_idx] = d0
+        self.path_length[env_idx] = 0
+        self.prev_velocity[env_idx] = 0
+        self.last_reward[env_idx] = 0
+        self.collided[env_idx] = False
+        self.arrived[env_idx] = False
+        self._prev_xy[env_idx] = start[:, :2]
+
+    def _resolve_episode_choice(self, chosen, k: int) -> list[int]:
+        items = list(chosen) if isinstance(chosen, (list, tuple, np.ndarray, torch.Tensor)) else [chosen] * k
+        if len(items) != k:
+            raise ValueError(f"got {len(items)} episode choices for {k} envs being reset")
+        out = []
+        for c in items:
+            if isinstance(c, str):
+                if c not in self._episode_index_by_id:
+                    raise ValueError(f"unknown episode_id {c!r} for {self.task.task_id}/{self.split}; "
+                                     f"ids run {self.episodes[0]['episode_id']} .. {self.episodes[-1]['episode_id']}")
+                out.append(self._episode_index_by_id[c])
+            else:
+                c = int(c)
+                if not 0 <= c < len(self.episodes):
+                    raise ValueError(f"episode_index {c} out of range; {self.task.task_id}/{self.split} "
+                                     f"has {len(self.episodes)} episodes (0..{len(self.episodes) - 1})")
+                out.append(c)
+        return out
+
+    # --- stepping -----------------------------------------------------------------------------
+    def step(self, action):
+        # BaseEnv.step builds the observation before the reward; R(t-1) is part of the
+        # observation, so the reward must come first.
+        action = self._check_action(action)
+        self._step_action(action)
+        self._elapsed_steps += 1
+        # Start rendering now: the renderer's threads draw while evaluate/reward run in Python.
+        self._submit_render()
+        info = self.get_info()
+        reward = self.get_reward(obs=None, action=action, info=info)
+        obs = self.get_obs(info)
+        terminated = info["success"] | info["fail"]
+        self._last_obs = obs
+        return obs, reward, terminated, torch.zeros_like(terminated), info
+
+    def _check_action(self, action) -> torch.Tensor:
+        if isinstance(action, dict) or action is None:
+            raise TypeError(f"action must be an array of shape (2,) or ({self.num_envs}, 2): "
+                            "[linear velocity m/s, angular velocity rad/s]; got "
+                            f"{'None' if action is None else 'a dict'}")
+        a = torch.as_tensor(np.asarray(action, dtype=np.float32) if not isinstance(action, torch.Tensor) else action,
+                            dtype=torch.float32, device=self.device)
+        if a.shape == (2,):
+            a = a[None]
+        if a.shape != (self.num_envs, 2):
+            raise ValueError(f"action must have shape (2,) or ({self.num_envs}, 2) "
+                             f"[linear m/s, angular rad/s]; got shape {tuple(a.shape)}")
+        if not torch.isfinite(a).all():
+            raise ValueError(f"action contains NaN or inf: {a.tolist()}")
+        low = torch.as_tensor(robot_lib.ACTION_LOW, device=self.device)
+        high = torch.as_tensor(robot_lib.ACTION_HIGH, device=self.device)
+        return torch.maximum(torch.minimum(a, high), low)
+
+    def _before_control_step(self):
+        self.contact_impulse.zero_()
+        self._cpu_impulse = 0.0
+        if not self.gpu_sim_enabled:
+            self._base_entity = self.agent.base_link._bodies[0].entity
+
+    def _after_simulation_step(self):
+        # contacts reflect only the last physics sub-step, so sum them over the control step
+        if self.gpu_sim_enabled:
+            self.contact_impulse += self._base_contact_impulse()
+        else:
+            self._cpu_impulse += self._base_contact_impulse()
+
+    def _base_contact_impulse(self) -> torch.Tensor:
+        if self.gpu_sim_enabled:
+            return torch.linalg.norm(self.agent.base_link.get_net_contact_impulses(), dim=-1)
+        base = self._base_entity
+        total = 0.0
+        for c in self.scene.px.get_contacts():
+            if c.bodies[0].entity is base or c.bodies[1].entity is base:
+                for p in c.points:
+                    x, y, z = p.impulse
+                    total += math.sqrt(x * x + y * y + z * z)
+        return total
+
+    def _after_control_step(self):
+        if self.gpu_sim_enabled:
+            self.scene._gpu_fetch_all()
+        else:
+            self.contact_impulse.fill_(self._cpu_impulse)
+        xy = self.robot_pose[:, :2]
+        self.path_length += torch.linalg.norm(xy - self._prev_xy, dim=1)
+        self._prev_xy = xy.clone()
+        self.prev_distance = self.distance.clone()
+        self.distance = torch.linalg.norm(self.target_xy - xy, dim=1)
+        self.collided = self.contact_impulse > 1e-6
+        self.arrived = (self.distance < self.reward_config.c_d) & ~self.collided
+
+    @property
+    def robot_pose(self) -> torch.Tensor:
+        """(num_envs, 3): x, y (m) and yaw (rad) of the base, read from its virtual joints."""
+        return self.agent.robot.get_qpos()[:, :3]
+
+    def region_at(self, xy: torch.Tensor) -> torch.Tensor:
+        cells = torch.floor((xy - self._grid_origin) / self._grid_res).long()
+        r = cells[:, 1].clamp(0, self._region_grid.shape[0] - 1)
+        c = cells[:, 0].clamp(0, self._region_grid.shape[1] - 1)
+        return self._region_grid[r, c].long()
+
+    def evaluate(self) -> dict:
+        return dict(
+            success=self.arrived.clone(),
+            fail=self.collided.clone(),
+            collision=self.collided.clone(),
+            distance_to_target=self.distance.clone(),
+            geodesic_distance=self._ep_geodesic[self.episode_index],
+            path_length=self.path_length.clone(),
+            region=self.region_at(self.robot_pose[:, :2]),
+            episode_index=self.episode_index.clone(),
+        )
+
+    def compute_dense_reward(self, obs, action: torch.Tensor, info: dict) -> torch.Tensor:
+        rc = self.reward_config
+        shaped = (rc.c_r * (self.prev_distance - self.distance) + rc.c_l * action[:, 0]
+                  + rc.c_a * action[:, 1] ** 2 + rc.c_t)
+        reward = torch.where(info["collision"], torch.full_like(shaped, rc.r_c),
+                             torch.where(info["success"], torch.full_like(shaped, rc.r_a), shaped))
+        self.last_reward = reward.clone()
+        self.prev_velocity = action.clone()
+        return reward
+
+    def compute_sparse_reward(self, obs, action, info):
+        r = super().compute_sparse_reward(obs, action, info).float()
+        self.last_reward, self.prev_velocity = r.clone(), action.clone()
+        return r
+
+    # --- observations ---------------------------------------------------------------------------
+    def get_obs(self, info: dict | None = None, unflattened: bool = False):
+        color, position = self._render_first_person()
+        rgb = color[..., :3]
+        # minimal shader: camera-frame position in int16 millimetres, z pointing backwards; 0 = no hit
+        depth = position[..., 2:3].to(torch.float32) * -1e-3
+        depth = torch.where(depth <= 0, DEPTH_RANGE_M, depth).clamp_(0.05, DEPTH_RANGE_M)
+        n, h, w, _ = depth.shape
+        depth = depth.reshape(n, h // 2, 2, w // 2, 2, 1).amin(dim=(2, 4))  # nearest obstacle per 2x2
+        pose = self.robot_pose
+        rel = self.target_xy - pose[:, :2]
+        bearing = torch.atan2(rel[:, 1], rel[:, 0]) - pose[:, 2]
+        bearing = torch.remainder(bearing + math.pi, 2 * math.pi) - math.pi
+        target = torch.stack([torch.linalg.norm(rel, dim=1), bearing], dim=1)
+        return dict(rgb=rgb, depth=depth, target=target, prev_velocity=self.prev_velocity.clone(),
+                    prev_reward=self.last_reward[:, None].clone())
+
+    _render_submitted = False
+
+    def _submit_render(self):
+        cam = self._sensors["first_person"]
+        if self.gpu_sim_enabled:
+            self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+            cam.capture()
+        else:
+            # CPU: talk to the one SAPIEN camera directly; ManiSkill's generic sensor path costs
+            # more Python per step than the picture itself.
+            self.scene.sub_scenes[0].update_render()
+            cam.camera._render_cameras[0].take_picture()
+        self._render_submitted = True
+
+    def _render_first_person(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Batched (colour uint8, position int16) pictures of the first-person camera."""
+        if not self._render_submitted:
+            self._submit_render()
+        self._render_submitted = False
+        cam = self._sensors["first_person"]
+        if self.gpu_sim_enabled:
+            color, position = cam.camera.get_picture(["Color", "PositionSegmentation"])
+            return color, position
+        rc = cam.camera._render_cameras[0]
+        return (torch.from_numpy(rc.get_picture("Color"))[None],
+                torch.from_numpy(rc.get_picture("PositionSegmentation"))[None])
+
+    def _prev_reward_bounds(self) -> tuple[float, float]:
+        rc = self.reward_config
+        vmax = float(robot_lib.ACTION_HIGH[0])
+        wmax = float(max(abs(robot_lib.ACTION_LOW[1]), robot_lib.ACTION_HIGH[1]))
+        progress = 2.0 * vmax / CONTROL_FREQ  # generous: contact pushes can add to a step's motion
+        shaped = [rc.c_r * s * progress + rc.c_l * v + rc.c_a * w**2 + rc.c_t
+                  for s in (-1, 1) for v in (0.0, vmax) for w in (0.0, wmax)]
+        values = shaped + [rc.r_c, rc.r_a, 0.0, -1.0, 1.0]  # 0 after reset; +-1 in sparse mode
+        return float(min(values)), float(max(values))
+
+    @cached_property
+    def single_observation_space(self) -> gym.spaces.Dict:
+        lo, hi = self._prev_reward_bounds()
+        max_dist = math.dist(fp.WORLD_BOUNDS[:2], fp.WORLD_BOUNDS[2:])
+        return gym.spaces.Dict({
+            "rgb": gym.spaces.Box(0, 255, RGB_SHAPE, np.uint8),
+            "depth": gym.spaces.Box(0.05, DEPTH_RANGE_M, DEPTH_SHAPE, np.float32),
+            "target": gym.spaces.Box(np.array([0.0, -math.pi], np.float32),
+                                     np.array([max_dist, math.pi], np.float32), dtype=np.float32),
+            "prev_velocity": gym.spaces.Box(robot_lib.ACTION_LOW, robot_lib.ACTION_HIGH, dtype=np.float32),
+            "prev_reward": gym.spaces.Box(lo, hi, (1,), np.float32),
+        })
+
+    # --- metadata for tools ------------------------------------------------------------------------
+    @property
+    def current_episodes(self) -> list[dict]:
+        return [self.episodes[i] for i in self.episode_index.tolist()]
+
+
+def _pitch_quat(pitch: float) -> list[float]:
+    """wxyz quaternion pitching a camera down by `pitch` rad (SAPIEN cameras look along +x)."""
+    return [math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0]
+
+
+__all__ = ["FactoryNavEnv", "RewardConfig", "TaskSpec", "asdict"]

@@ -110,14 +110,20 @@ def vector_rate(task_id: str, num_envs: int, steps: int, seed: int = 0) -> float
         venv.close()
 
 
-def measure(task_id: str = "FactoryNav-Region1-v0", steps: int = 1000, vector_envs: int = 2) -> SpeedReport:
+def measure(task_id: str = "FactoryNav-Region1-v0", steps: int = 1200, vector_envs: int = 2,
+            repeats: int = 4) -> SpeedReport:
+    """Interleave raw-SAPIEN and env blocks (`repeats` of each) so that machine noise hits both."""
     from factorynav.tasks import make_env
 
     env = make_env(task_id)
+    block = max(50, steps // repeats)
+    raws, ones = [], []
     try:
-        one = env_rate(env, steps)
-        raw = raw_sapien_rate(env, steps)
+        for rep in range(repeats):
+            raws.append(raw_sapien_rate(env, block, seed=rep))
+            ones.append(env_rate(env, block, seed=rep))
     finally:
         env.close()
+    raw, one = float(np.mean(raws)), float(np.mean(ones))
     vec = vector_rate(task_id, vector_envs, steps // vector_envs) if vector_envs > 1 else None
-    return SpeedReport(task_id, steps, raw, one, vector_envs, vec)
+    return SpeedReport(task_id, block * repeats, raw, one, vector_envs, vec)

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import difflib
+from functools import partial
 
 import gymnasium as gym
 import numpy as np
@@ -39,13 +40,17 @@ class GymnasiumEnv(gym.Wrapper):
         return {k: (v[0].item() if isinstance(v, torch.Tensor) and v.ndim == 1 else
                     v[0].numpy() if isinstance(v, torch.Tensor) else v) for k, v in info.items()}
 
+    # Everything leaves as numpy, so no tensor of this env ever meets autograd: inference mode
+    # skips torch's bookkeeping, a sixth of the per-step Python time.
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        return (self._obs(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info(info))
+        with torch.inference_mode():
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return (self._obs(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info(info))
 
     def reset(self, *, seed=None, options=None):
-        obs, info = self.env.reset(seed=seed, options=options)
-        return self._obs(obs), self._info(info)
+        with torch.inference_mode():
+            obs, info = self.env.reset(seed=seed, options=options)
+            return self._obs(obs), self._info(info)
 
     def render(self):
         frame = self.env.render()
@@ -90,5 +95,11 @@ def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend:
         return ManiSkillVectorEnv(env, auto_reset=True, ignore_terminations=False)
     if sim_backend not in ("physx_cpu", "cpu"):
         raise ValueError(f"unknown sim_backend {sim_backend!r}; accepted: 'physx_cpu', 'physx_cuda'")
-    fns = [lambda: make_env(task_id, split=split, **kwargs) for _ in range(num_envs)]
+    fns = [partial(_worker_env, task_id, split, kwargs) for _ in range(num_envs)]
     return gym.vector.AsyncVectorEnv(fns, context="forkserver")
+
+
+def _worker_env(task_id: str, split: str, kwargs: dict) -> gym.Env:
+    # One process per core: intra-op threads in each worker would only fight over the cores.
+    torch.set_num_threads(1)
+    return make_env(task_id, split=split, **kwargs)

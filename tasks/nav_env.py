@@ -151,15 +151,18 @@ class FactoryNavEnv(BaseEnv):
         self._ep_target = torch.tensor([e["target"] for e in self.episodes], dtype=torch.float32, device=self.device)
         self._ep_geodesic = torch.tensor([e["geodesic_distance"] for e in self.episodes], dtype=torch.float32, device=self.device)
         grid = self.occupancy.grid
-        self._region_grid = torch.as_tensor(self.occupancy.region_ids, dtype=torch.int8, device=self.device)
+        self._region_grid = torch.as_tensor(self.occupancy.region_ids, dtype=torch.long, device=self.device)
         self._grid_origin = torch.tensor(grid.origin, dtype=torch.float32, device=self.device)
         self._grid_res = grid.resolution
+        self._action_low = torch.as_tensor(robot_lib.ACTION_LOW, device=self.device)
+        self._action_high = torch.as_tensor(robot_lib.ACTION_HIGH, device=self.device)
         n = self.num_envs
         z = lambda *s, dt=torch.float32: torch.zeros(n, *s, dtype=dt, device=self.device)  # noqa: E731
         self.episode_index = z(dt=torch.long)
         self.target_xy, self.prev_velocity = z(2), z(2)
         self.prev_distance, self.distance, self.path_length = z(), z(), z()
         self.last_reward, self.contact_impulse = z(), z()
+        self._prev_xy = z(2)
         self.collided, self.arrived = z(dt=torch.bool), z(dt=torch.bool)
         self._prev_xy = z(2)
 
@@ -171,27 +174,30 @@ class FactoryNavEnv(BaseEnv):
             idx = torch.as_tensor(np.asarray(picks).reshape(k), device=self.device)
         else:
             idx = torch.as_tensor(self._resolve_episode_choice(chosen, k), device=self.device)
-        self.episode_index[env_idx] = idx
+        self.episode_index = self.episode_index.index_put((env_idx,), idx)
         start = self._ep_start[idx]
         qpos = torch.zeros(k, self.agent.robot.max_dof, device=self.device)
         qpos[:, :3] = start
         self.agent.robot.set_qpos(qpos)  # set_* on a partial reset writes only env_idx's rows
         self.agent.robot.set_qvel(torch.zeros_like(qpos))
         target = self._ep_target[idx]
-        self.target_xy[env_idx] = target
+        self.target_xy = self.target_xy.index_put((env_idx,), target)
         pose_p = torch.zeros(k, 3, device=self.device)
         pose_p[:, :2] = target
         pose_p[:, 2] = TARGET_CUBE_SIZE / 2
         self.target_cube.set_pose(Pose.create_from_pq(p=pose_p))
         d0 = torch.linalg.norm(target - start[:, :2], dim=1)
-        self.distance[env_idx] = d0
-        self.prev_distance[env_idx] = d0
-        self.path_length[env_idx] = 0
-        self.prev_velocity[env_idx] = 0
-        self.last_reward[env_idx] = 0
-        self.collided[env_idx] = False
-        self.arrived[env_idx] = False
-        self._prev_xy[env_idx] = start[:, :2]
+        # Buffers are replaced, never written in place, so tensors already handed out in `info`
+        # or observations stay valid across partial resets.
+        put = lambda buf, val: buf.index_put((env_idx,), torch.as_tensor(val, dtype=buf.dtype, device=self.device))  # noqa: E731
+        self.distance = put(self.distance, d0)
+        self.prev_distance = put(self.prev_distance, d0)
+        self.path_length = put(self.path_length, 0.0)
+        self.prev_velocity = put(self.prev_velocity, 0.0)
+        self.last_reward = put(self.last_reward, 0.0)
+        self.collided = put(self.collided, False)
+        self.arrived = put(self.arrived, False)
+        self._prev_xy = put(self._prev_xy, start[:, :2])
 
     def _resolve_episode_choice(self, chosen, k: int) -> list[int]:
         items = list(chosen) if isinstance(chosen, (list, tuple, np.ndarray, torch.Tensor)) else [chosen] * k
@@ -229,37 +235,49 @@ class FactoryNavEnv(BaseEnv):
         return obs, reward, terminated, torch.zeros_like(terminated), info
 
     def _check_action(self, action) -> torch.Tensor:
-        if isinstance(action, dict) or action is None:
-            raise TypeError(f"action must be an array of shape (2,) or ({self.num_envs}, 2): "
-                            "[linear velocity m/s, angular velocity rad/s]; got "
-                            f"{'None' if action is None else 'a dict'}")
-        a = torch.as_tensor(np.asarray(action, dtype=np.float32) if not isinstance(action, torch.Tensor) else action,
-                            dtype=torch.float32, device=self.device)
+        if isinstance(action, torch.Tensor):
+            a = action.to(device=self.device, dtype=torch.float32)
+        else:
+            try:
+                a = torch.from_numpy(np.asarray(action, dtype=np.float32))
+            except (TypeError, ValueError):
+                raise TypeError(f"action must be an array of shape (2,) or ({self.num_envs}, 2) "
+                                f"[linear m/s, angular rad/s]; got {type(action).__name__}: {action!r}") from None
+            if self.device.type != "cpu":
+                a = a.to(self.device)
         if a.shape == (2,):
             a = a[None]
         if a.shape != (self.num_envs, 2):
             raise ValueError(f"action must have shape (2,) or ({self.num_envs}, 2) "
                              f"[linear m/s, angular rad/s]; got shape {tuple(a.shape)}")
-        if not torch.isfinite(a).all():
+        if not bool(torch.isfinite(a).all()):
             raise ValueError(f"action contains NaN or inf: {a.tolist()}")
-        low = torch.as_tensor(robot_lib.ACTION_LOW, device=self.device)
-        high = torch.as_tensor(robot_lib.ACTION_HIGH, device=self.device)
-        return torch.maximum(torch.minimum(a, high), low)
+        return torch.maximum(torch.minimum(a, self._action_high), self._action_low)
+
+    def _step_action(self, action: torch.Tensor) -> torch.Tensor:
+        """BaseEnv._step_action for one known controller: fewer Python calls per step."""
+        controller = self.agent.controller
+        controller.set_action(action)
+        if self.gpu_sim_enabled:
+            self.scene.px.gpu_apply_articulation_target_velocity()
+        self._before_control_step()
+        for _ in range(self._sim_steps_per_control):
+            controller.before_simulation_step()
+            self.scene.step()
+            self._after_simulation_step()
+        self._after_control_step()
+        return action
 
     def _before_control_step(self):
-        self.contact_impulse.zero_()
-        self._cpu_impulse = 0.0
+        self._impulse_sum = 0.0
         if not self.gpu_sim_enabled:
             self._base_entity = self.agent.base_link._bodies[0].entity
 
     def _after_simulation_step(self):
         # contacts reflect only the last physics sub-step, so sum them over the control step
-        if self.gpu_sim_enabled:
-            self.contact_impulse += self._base_contact_impulse()
-        else:
-            self._cpu_impulse += self._base_contact_impulse()
+        self._impulse_sum = self._impulse_sum + self._base_contact_impulse()
 
-    def _base_contact_impulse(self) -> torch.Tensor:
+    def _base_contact_impulse(self):
         if self.gpu_sim_enabled:
             return torch.linalg.norm(self.agent.base_link.get_net_contact_impulses(), dim=-1)
         base = self._base_entity
@@ -274,12 +292,15 @@ class FactoryNavEnv(BaseEnv):
     def _after_control_step(self):
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
+            self.contact_impulse = self._impulse_sum
         else:
-            self.contact_impulse.fill_(self._cpu_impulse)
-        xy = self.robot_pose[:, :2]
-        self.path_length += torch.linalg.norm(xy - self._prev_xy, dim=1)
-        self._prev_xy = xy.clone()
-        self.prev_distance = self.distance.clone()
+            self.contact_impulse = torch.tensor([self._impulse_sum], device=self.device)
+        pose = self.robot_pose
+        xy = pose[:, :2]
+        self._pose = pose
+        self.path_length = self.path_length + torch.linalg.norm(xy - self._prev_xy, dim=1)
+        self._prev_xy = xy
+        self.prev_distance = self.distance
         self.distance = torch.linalg.norm(self.target_xy - xy, dim=1)
         self.collided = self.contact_impulse > 1e-6
         self.arrived = (self.distance < self.reward_config.c_d) & ~self.collided
@@ -290,36 +311,37 @@ class FactoryNavEnv(BaseEnv):
         return self.agent.robot.get_qpos()[:, :3]
 
     def region_at(self, xy: torch.Tensor) -> torch.Tensor:
-        cells = torch.floor((xy - self._grid_origin) / self._grid_res).long()
-        r = cells[:, 1].clamp(0, self._region_grid.shape[0] - 1)
-        c = cells[:, 0].clamp(0, self._region_grid.shape[1] - 1)
-        return self._region_grid[r, c].long()
+        """Region index (1-4, 0 outside) of world points, by lookup in the occupancy grid."""
+        h, w = self._region_grid.shape
+        c = ((xy[:, 0] - self._grid_origin[0]) / self._grid_res).long().clamp_(0, w - 1)
+        r = ((xy[:, 1] - self._grid_origin[1]) / self._grid_res).long().clamp_(0, h - 1)
+        return self._region_grid.view(-1)[r * w + c]
 
     def evaluate(self) -> dict:
+        # every buffer here is replaced each step, never modified in place: no copies needed
         return dict(
-            success=self.arrived.clone(),
-            fail=self.collided.clone(),
-            collision=self.collided.clone(),
-            distance_to_target=self.distance.clone(),
+            success=self.arrived,
+            fail=self.collided,
+            collision=self.collided,
+            distance_to_target=self.distance,
             geodesic_distance=self._ep_geodesic[self.episode_index],
-            path_length=self.path_length.clone(),
-            region=self.region_at(self.robot_pose[:, :2]),
-            episode_index=self.episode_index.clone(),
+            path_length=self.path_length,
+            region=self.region_at(self._prev_xy),
+            episode_index=self.episode_index,
         )
 
     def compute_dense_reward(self, obs, action: torch.Tensor, info: dict) -> torch.Tensor:
         rc = self.reward_config
         shaped = (rc.c_r * (self.prev_distance - self.distance) + rc.c_l * action[:, 0]
                   + rc.c_a * action[:, 1] ** 2 + rc.c_t)
-        reward = torch.where(info["collision"], torch.full_like(shaped, rc.r_c),
-                             torch.where(info["success"], torch.full_like(shaped, rc.r_a), shaped))
-        self.last_reward = reward.clone()
-        self.prev_velocity = action.clone()
+        reward = torch.where(info["collision"], rc.r_c, torch.where(info["success"], rc.r_a, shaped))
+        self.last_reward = reward
+        self.prev_velocity = action
         return reward
 
     def compute_sparse_reward(self, obs, action, info):
         r = super().compute_sparse_reward(obs, action, info).float()
-        self.last_reward, self.prev_velocity = r.clone(), action.clone()
+        self.last_reward, self.prev_velocity = r, action
         return r
 
     # --- observations ---------------------------------------------------------------------------
@@ -336,8 +358,8 @@ class FactoryNavEnv(BaseEnv):
         bearing = torch.atan2(rel[:, 1], rel[:, 0]) - pose[:, 2]
         bearing = torch.remainder(bearing + math.pi, 2 * math.pi) - math.pi
         target = torch.stack([torch.linalg.norm(rel, dim=1), bearing], dim=1)
-        return dict(rgb=rgb, depth=depth, target=target, prev_velocity=self.prev_velocity.clone(),
-                    prev_reward=self.last_reward[:, None].clone())
+        return dict(rgb=rgb, depth=depth, target=target, prev_velocity=self.prev_velocity,
+                    prev_reward=self.last_reward[:, None])
 
     _render_submitted = False
 

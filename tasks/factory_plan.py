@@ -129,6 +129,7 @@ class Wall:
     center: tuple[float, float]
     size: tuple[float, float]  # along x, along y
     height: float = WALL_HEIGHT
+    kind: str = "wall"  # "wall" or "door_frame" (the yellow posts that mark a channel)
 
 
 @dataclass(frozen=True)
@@ -209,6 +210,13 @@ def _walls() -> tuple[Wall, ...]:
         walls.append(Wall((0.0, (a + b) / 2), (t, b - a)))
     for a, b in cut(x0, x1, gaps_y0):
         walls.append(Wall(((a + b) / 2, 0.0), (b - a, t)))
+    post = 0.4  # door posts stand flush with the doorway and 5 cm proud of the wall faces
+    for c in CHANNELS:
+        cx, cy = c.center
+        for side in (-1, 1):
+            off = side * (CHANNEL_WIDTH / 2 + post / 2)
+            centre = (cx, cy + off) if c.crossing_axis == "x" else (cx + off, cy)
+            walls.append(Wall(centre, (post, post), kind="door_frame"))
     return tuple(walls)
 
 

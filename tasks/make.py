@@ -10,6 +10,7 @@ import difflib
 from functools import partial
 
 import gymnasium as gym
+from gymnasium.envs.registration import EnvSpec
 import numpy as np
 import torch
 
@@ -23,13 +24,22 @@ class GymnasiumEnv(gym.Wrapper):
     per-step overhead small next to rendering.
     """
 
-    def __init__(self, env: gym.Env):
+    def __init__(self, env: gym.Env, make_kwargs: dict | None = None):
         super().__init__(env)
+        self._make_kwargs = dict(make_kwargs or {})
         base = env.unwrapped
         if base.num_envs != 1 or base.gpu_sim_enabled:
             raise ValueError("GymnasiumEnv wraps one CPU env; use make_vec_env for parallel envs")
         self.observation_space = base.single_observation_space
         self.action_space = base.single_action_space
+
+    @property
+    def spec(self) -> EnvSpec:
+        """A spec that rebuilds this very env (gymnasium cannot replay ManiSkill's own wrappers)."""
+        base = self.env.unwrapped
+        return EnvSpec(id=base.task.task_id, entry_point=make_env, disable_env_checker=True,
+                       order_enforce=False,
+                       kwargs=dict(task_id=base.task.task_id, **self._make_kwargs))
 
     @staticmethod
     def _obs(obs: dict) -> dict:
@@ -74,8 +84,12 @@ def check_task_id(task_id: str) -> str:
 def make_env(task_id: str, split: str = "train", **kwargs) -> gym.Env:
     """One env on the CPU backend with numpy observations, e.g. for `check_env` or an agent."""
     check_task_id(task_id)
+    for reserved in ("num_envs", "sim_backend"):
+        if reserved in kwargs:
+            raise ValueError(f"make_env makes one CPU env; {reserved!r} is not accepted here "
+                             "(use make_vec_env, or gym.make for the batched ManiSkill env)")
     env = gym.make(task_id, split=split, num_envs=1, sim_backend="physx_cpu", **kwargs)
-    return GymnasiumEnv(env)
+    return GymnasiumEnv(env, make_kwargs=dict(split=split, **kwargs))
 
 
 def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend: str = "physx_cpu",

@@ -218,6 +218,15 @@ class FactoryNavEnv(BaseEnv):
                 out.append(c)
         return out
 
+    def reset(self, seed=None, options=None):
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict (e.g. {{'episode_index': 3}}), got {type(options).__name__}")
+        # gymnasium's seeding contract (env.np_random) on top of ManiSkill's own episode RNGs
+        first = seed[0] if isinstance(seed, (list, tuple, np.ndarray)) and len(seed) else seed
+        if first is not None:
+            gym.Env.reset(self, seed=int(first))
+        return super().reset(seed=seed, options=options)
+
     # --- stepping -----------------------------------------------------------------------------
     def step(self, action):
         # BaseEnv.step builds the observation before the reward; R(t-1) is part of the

@@ -152,6 +152,13 @@ class OccupancyMap:
         ys = a[1] + (b[1] - a[1]) * t
         return bool(self.free[self.grid.cell_of(xs, ys)].all())
 
+    def min_clearance_along(self, a, b, step: float | None = None) -> float:
+        """Smallest obstacle clearance (m) at points along the segment a->b."""
+        step = step or self.grid.resolution / 2
+        n = max(2, int(math.dist(a, b) / step) + 1)
+        t = np.linspace(0.0, 1.0, n)
+        return float(self.clearance[self.grid.cell_of(a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t)].min())
+
     # --- geodesics --------------------------------------------------------------------------
     @cached_property
     def _graph(self):

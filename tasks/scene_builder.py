@@ -9,7 +9,6 @@ loads each part as its own convex shape.
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import tempfile
@@ -34,20 +33,12 @@ def _color_key(rgba) -> str:
 
 def _placed_parts(plan: fp.FactoryPlan):
     """(group, part mesh in world frame, colour) for every wall, floor, door frame and prop part."""
-    t = fp.WALL_THICKNESS
     for w in plan.walls:
         (cx, cy), (sx, sy) = w.center, w.size
         m = trimesh.creation.box(extents=(sx, sy, w.height))
         m.apply_translation((cx, cy, w.height / 2))
-        yield "walls", m, prop_lib.WALL_COLOR
-    for c in plan.channels:  # yellow door frames make the channels visible from afar
-        cx, cy = c.center
-        for side in (-1, 1):
-            off = side * (fp.CHANNEL_WIDTH / 2 + 0.05)
-            px, py = (cx, cy + off) if c.crossing_axis == "x" else (cx + off, cy)
-            m = trimesh.creation.box(extents=(t + 0.1, t + 0.1, fp.WALL_HEIGHT))
-            m.apply_translation((px, py, fp.WALL_HEIGHT / 2))
-            yield "walls", m, prop_lib.CHANNEL_FRAME_COLOR
+        color = prop_lib.CHANNEL_FRAME_COLOR if w.kind == "door_frame" else prop_lib.WALL_COLOR
+        yield "walls", m, color
     for p in plan.props:
         tf = trimesh.transformations.rotation_matrix(p.yaw, (0, 0, 1))
         tf[:3, 3] = (p.x, p.y, 0.0)
@@ -139,10 +130,4 @@ def count_collision_pieces(manifest: dict) -> int:
     return int(sum(c["pieces"] for c in manifest["collision"]))
 
 
-def yaw_quaternion(yaw) -> np.ndarray:
-    """wxyz quaternions for rotations about z (batched)."""
-    yaw = np.asarray(yaw, dtype=np.float64)
-    return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], -1)
 
-
-__all__ = ["build_factory", "ensure_assets", "cache_root", "yaw_quaternion", "math"]

@@ -1,0 +1,122 @@
+"""Episodes: versioned, hashed, reachable, and a split that measures generalisation."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from factorynav.tasks import episodes as ep
+from factorynav.tasks import factory_plan as fp
+from factorynav.tasks.registration import TASKS
+
+
+def test_file_is_versioned_and_hash_checks(episodes_payload):
+    assert episodes_payload["format"] == ep.EPISODES_FORMAT
+    assert episodes_payload["version"] == ep.EPISODES_VERSION
+    assert ep.canonical_hash(episodes_payload) == episodes_payload["content_hash"]
+    assert episodes_payload["plan_hash"] == fp.build_plan(0).content_hash
+
+
+def test_tampered_file_is_rejected(tmp_path, episodes_payload):
+    bad = json.loads(json.dumps(episodes_payload))
+    bad["tasks"]["FactoryNav-Region1-v0"]["train"][0]["target"][0] += 1.0
+    path = tmp_path / "episodes.json"
+    path.write_text(json.dumps(bad))
+    with pytest.raises(ep.EpisodeFileError, match="content hash mismatch"):
+        ep.load(path)
+    path.write_text("{not json")
+    with pytest.raises(ep.EpisodeFileError, match="not valid JSON"):
+        ep.load(path)
+    with pytest.raises(ep.EpisodeFileError, match="not found"):
+        ep.load(tmp_path / "missing.json")
+    other = dict(episodes_payload, version=99)
+    path.write_text(json.dumps(other))
+    with pytest.raises(ep.EpisodeFileError, match="version"):
+        ep.load(path)
+
+
+def test_every_task_has_100_episodes_per_split(episodes_payload):
+    assert set(episodes_payload["tasks"]) == set(TASKS)
+    for tid in TASKS:
+        for split in ep.SPLITS:
+            eps = episodes_payload["tasks"][tid][split]
+            assert len(eps) >= 100
+            assert len({e["episode_id"] for e in eps}) == len(eps)
+
+
+def test_target_sets_are_disjoint_and_large_enough(episodes_payload):
+    for region, by_split in episodes_payload["targets"].items():
+        train = {tuple(t["xy"]) for t in by_split["train"]}
+        held = {tuple(t["xy"]) for t in by_split["heldout"]}
+        assert len(train) >= 30 and len(held) >= 30
+        assert not train & held
+        for t in by_split["train"] + by_split["heldout"]:
+            assert fp.region_of(*t["xy"]) == int(region)
+
+
+def test_episodes_use_only_their_splits_targets(episodes_payload):
+    ids = {split: {t["id"] for v in episodes_payload["targets"].values() for t in v[split]} for split in ep.SPLITS}
+    for tid in TASKS:
+        for split in ep.SPLITS:
+            for e in episodes_payload["tasks"][tid][split]:
+                assert e["target_id"] in ids[split]
+
+
+def test_every_episode_is_reachable_for_the_robot(episodes_payload, occupancy):
+    for tid, spec in TASKS.items():
+        for split in ep.SPLITS:
+            for e in episodes_payload["tasks"][tid][split]:
+                s, t = e["start"][:2], e["target"]
+                assert occupancy.clearance_at(*s) > fp.ROBOT_RADIUS + 0.05, e["episode_id"]
+                assert occupancy.clearance_at(*t) > fp.ROBOT_RADIUS + 0.05, e["episode_id"]
+                assert occupancy.reachable(s, t), e["episode_id"]
+                path = e["shortest_path"]
+                # the robot's whole footprint fits along the stored shortest path
+                assert min(occupancy.min_clearance_along(p, q) for p, q in zip(path[:-1], path[1:])) \
+                    > fp.ROBOT_RADIUS, e["episode_id"]
+                assert e["geodesic_distance"] >= e["euclidean_distance"] - 1e-6
+                if spec.region is not None:
+                    assert e["start_region"] == e["target_region"] == spec.region
+                    assert e["channels_crossed"] == []
+                else:
+                    assert e["start_region"] != e["target_region"]
+
+
+def test_full_map_episodes_cross_two_or_three_channels_often(episodes_payload):
+    for split in ep.SPLITS:
+        eps = episodes_payload["tasks"][ep.FULL_TASK_ID][split]
+        n_multi = sum(len(e["channels_crossed"]) >= 2 for e in eps)
+        assert n_multi / len(eps) >= 0.4
+        for e in eps:
+            assert len(e["channels_crossed"]) == abs(e["start_region"] - e["target_region"])
+
+
+def test_split_statistics_are_reported_side_by_side(episodes_payload):
+    stats = episodes_payload["target_split_stats"]
+    for region in ("region1", "region2", "region3", "region4"):
+        tr, ho = stats[region]["train"], stats[region]["heldout"]
+        # same spatial distribution: clearance and distance from the starts are alike
+        assert abs(tr["clearance_m"]["mean"] - ho["clearance_m"]["mean"]) < 0.35
+        assert abs(tr["grid_geodesic_from_starts_m"]["mean"] - ho["grid_geodesic_from_starts_m"]["mean"]) < 3.0
+
+
+def test_straight_line_is_blocked_for_most_region_episodes(episodes_payload):
+    for tid, spec in TASKS.items():
+        if spec.region is None:
+            continue
+        eps = episodes_payload["tasks"][tid]["train"] + episodes_payload["tasks"][tid]["heldout"]
+        assert sum(e["straight_line_blocked"] for e in eps) / len(eps) > 0.5
+
+
+def test_generation_reproduces_the_shipped_file(episodes_payload):
+    assert ep.generate()["content_hash"] == episodes_payload["content_hash"]
+
+
+def test_episodes_for_rejects_bad_names():
+    with pytest.raises(ValueError, match="accepted"):
+        ep.episodes_for("FactoryNav-Region1-v0", "test")
+    with pytest.raises(ValueError, match="no episodes for task"):
+        ep.episodes_for("FactoryNav-Region9-v0", "train")
+    assert math.isfinite(ep.episodes_for("FactoryNav-Full-v0", "heldout")[0]["geodesic_distance"])

@@ -34,7 +34,7 @@ class SpeedReport:
         rows = [("raw SAPIEN, same scene (5 physics sub-steps + render + read RGB-D)", self.raw_sapien_steps_per_s, "1.00x raw"),
                 ("FactoryNav env, 1 env", self.one_env_steps_per_s, f"{self.one_env_vs_raw:.2f}x raw")]
         if self.vector_steps_per_s is not None:
-            rows.append((f"FactoryNav, {self.vector_envs} envs (AsyncVectorEnv), total", self.vector_steps_per_s,
+            rows.append((f"FactoryNav, {self.vector_envs} envs (InlineVectorEnv), total", self.vector_steps_per_s,
                          f"{self.vector_vs_one:.2f}x one env"))
         out = [f"| {self.task_id}, {self.steps} steps | steps/s | ratio |", "|---|---:|---:|"]
         out += [f"| {a} | {b:.0f} | {c} |" for a, b, c in rows]

@@ -18,28 +18,33 @@ from factorynav.tasks.registration import TASKS
 
 
 class GymnasiumEnv(gym.Wrapper):
-    """The standard gymnasium API over a one-env ManiSkill FactoryNav env: numpy, unbatched.
+    """The standard gymnasium API over a one-env FactoryNav env: numpy arrays, unbatched.
 
-    Like ManiSkill's CPUGymWrapper, but converts only FactoryNav's known keys, which keeps the
-    per-step overhead small next to rendering.
+    Like ManiSkill's CPUGymWrapper plus the time limit, in one thin layer over the base env: it
+    converts only FactoryNav's known keys, which keeps per-step overhead small next to rendering.
     """
 
-    def __init__(self, env: gym.Env, make_kwargs: dict | None = None):
-        super().__init__(env)
-        self._make_kwargs = dict(make_kwargs or {})
+    def __init__(self, env: gym.Env, max_episode_steps: int, make_kwargs: dict | None = None):
         base = env.unwrapped
+        super().__init__(base)
         if base.num_envs != 1 or base.gpu_sim_enabled:
             raise ValueError("GymnasiumEnv wraps one CPU env; use make_vec_env for parallel envs")
+        if not isinstance(max_episode_steps, int) or max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
+        self.max_episode_steps = max_episode_steps
+        self._make_kwargs = dict(make_kwargs or {})
         self.observation_space = base.single_observation_space
         self.action_space = base.single_action_space
+        self._steps = None  # None until the first reset
 
     @property
     def spec(self) -> EnvSpec:
         """A spec that rebuilds this very env (gymnasium cannot replay ManiSkill's own wrappers)."""
         base = self.env.unwrapped
         return EnvSpec(id=base.task.task_id, entry_point=make_env, disable_env_checker=True,
-                       order_enforce=False,
-                       kwargs=dict(task_id=base.task.task_id, **self._make_kwargs))
+                       order_enforce=False, max_episode_steps=None,
+                       kwargs=dict(task_id=base.task.task_id, max_episode_steps=self.max_episode_steps,
+                                   **self._make_kwargs))
 
     @staticmethod
     def _obs(obs: dict) -> dict:
@@ -53,13 +58,18 @@ class GymnasiumEnv(gym.Wrapper):
     # Everything leaves as numpy, so no tensor of this env ever meets autograd: inference mode
     # skips torch's bookkeeping, a sixth of the per-step Python time.
     def step(self, action):
+        if self._steps is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
         with torch.inference_mode():
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            return (self._obs(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info(info))
+            obs, reward, terminated, _, info = self.env.step(action)
+            self._steps += 1
+            return (self._obs(obs), float(reward[0]), bool(terminated[0]),
+                    self._steps >= self.max_episode_steps, self._info(info))
 
     def reset(self, *, seed=None, options=None):
         with torch.inference_mode():
             obs, info = self.env.reset(seed=seed, options=options)
+            self._steps = 0
             return self._obs(obs), self._info(info)
 
     def render(self):
@@ -81,22 +91,27 @@ def check_task_id(task_id: str) -> str:
     return task_id
 
 
-def make_env(task_id: str, split: str = "train", **kwargs) -> gym.Env:
-    """One env on the CPU backend with numpy observations, e.g. for `check_env` or an agent."""
+def make_env(task_id: str, split: str = "train", max_episode_steps: int | None = None, **kwargs) -> gym.Env:
+    """One env on the CPU backend with numpy observations, e.g. for `check_env` or an agent.
+
+    `max_episode_steps` defaults to the task's limit; other kwargs go to the env (`reward_config`,
+    `render_mode`, ...)."""
     check_task_id(task_id)
     for reserved in ("num_envs", "sim_backend"):
         if reserved in kwargs:
             raise ValueError(f"make_env makes one CPU env; {reserved!r} is not accepted here "
                              "(use make_vec_env, or gym.make for the batched ManiSkill env)")
     env = gym.make(task_id, split=split, num_envs=1, sim_backend="physx_cpu", **kwargs)
-    return GymnasiumEnv(env, make_kwargs=dict(split=split, **kwargs))
+    limit = TASKS[task_id].max_episode_steps if max_episode_steps is None else max_episode_steps
+    return GymnasiumEnv(env, limit, make_kwargs=dict(split=split, **kwargs))
 
 
 def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend: str = "physx_cpu",
                  **kwargs):
     """`num_envs` parallel envs: worker processes on the CPU, or one batched GPU scene.
 
-    CPU: a gymnasium `AsyncVectorEnv` of `make_env`s (call it under `if __name__ == "__main__":`).
+    CPU: an `InlineVectorEnv` of `make_env`s, env 0 in this process and the others in worker
+    processes (call it under `if __name__ == "__main__":`).
     GPU (`sim_backend="physx_cuda"`): ManiSkill's vector env over one batched scene.
     """
     check_task_id(task_id)
@@ -109,8 +124,11 @@ def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend:
         return ManiSkillVectorEnv(env, auto_reset=True, ignore_terminations=False)
     if sim_backend not in ("physx_cpu", "cpu"):
         raise ValueError(f"unknown sim_backend {sim_backend!r}; accepted: 'physx_cpu', 'physx_cuda'")
-    fns = [partial(_worker_env, task_id, split, kwargs) for _ in range(num_envs)]
-    return gym.vector.AsyncVectorEnv(fns, context="forkserver")
+    from factorynav.tasks.vector import InlineVectorEnv
+
+    fns = [partial(make_env, task_id, split=split, **kwargs)]
+    fns += [partial(_worker_env, task_id, split, kwargs) for _ in range(num_envs - 1)]
+    return InlineVectorEnv(fns)
 
 
 def _worker_env(task_id: str, split: str, kwargs: dict) -> gym.Env:

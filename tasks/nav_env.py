@@ -356,19 +356,16 @@ class FactoryNavEnv(BaseEnv):
     # --- observations ---------------------------------------------------------------------------
     def get_obs(self, info: dict | None = None, unflattened: bool = False):
         color, position = self._render_first_person()
-        rgb = color[..., :3]
-        # minimal shader: camera-frame position in int16 millimetres, z pointing backwards; 0 = no hit
-        depth = position[..., 2:3].to(torch.float32) * -1e-3
-        depth = torch.where(depth <= 0, DEPTH_RANGE_M, depth).clamp_(0.05, DEPTH_RANGE_M)
-        n, h, w, _ = depth.shape
-        depth = depth.reshape(n, h // 2, 2, w // 2, 2, 1).amin(dim=(2, 4))  # nearest obstacle per 2x2
-        pose = self.robot_pose
-        rel = self.target_xy - pose[:, :2]
-        bearing = torch.atan2(rel[:, 1], rel[:, 0]) - pose[:, 2]
-        bearing = torch.remainder(bearing + math.pi, 2 * math.pi) - math.pi
-        target = torch.stack([torch.linalg.norm(rel, dim=1), bearing], dim=1)
-        return dict(rgb=rgb, depth=depth, target=target, prev_velocity=self.prev_velocity,
-                    prev_reward=self.last_reward[:, None])
+        if self.gpu_sim_enabled:
+            obs = observation_from(torch, color, position, self.robot_pose, self.target_xy,
+                                   self.prev_velocity, self.last_reward)
+            return obs
+        # CPU, one env: the same arithmetic in numpy on zero-copy views, which costs a fraction of
+        # torch's per-op dispatch on arrays this small.
+        qpos = self.agent.robot._objs[0].qpos[None, :3]
+        obs = observation_from(np, color.numpy(), position.numpy(), qpos, self.target_xy.numpy(),
+                               self.prev_velocity.numpy(), self.last_reward.numpy())
+        return {k: torch.from_numpy(v) for k, v in obs.items()}
 
     _render_submitted = False
 
@@ -424,6 +421,26 @@ class FactoryNavEnv(BaseEnv):
     @property
     def current_episodes(self) -> list[dict]:
         return [self.episodes[i] for i in self.episode_index.tolist()]
+
+
+def observation_from(xp, color, position, pose, target_xy, prev_velocity, last_reward) -> dict:
+    """The observation dict from the camera's pictures and the robot state, batched.
+
+    `xp` is `numpy` or `torch`: only functions both share are used, so the CPU and GPU paths run
+    one definition. color: (N, 48, 64, 4) uint8; position: (N, 48, 64, 4) int16 camera-frame
+    millimetres (z points backwards, 0 = no hit); pose: (N, 3) x, y, yaw.
+    """
+    rgb = color[..., :3]
+    depth = xp.asarray(position[..., 2:3], dtype=xp.float32) * (-1e-3)
+    depth = xp.clip(xp.where(depth <= 0, DEPTH_RANGE_M, depth), 0.05, DEPTH_RANGE_M)
+    # 48x64 -> 24x32 keeping the nearest obstacle of each 2x2 block (strided views: cheap in both)
+    depth = xp.minimum(xp.minimum(depth[:, 0::2, 0::2], depth[:, 1::2, 0::2]),
+                       xp.minimum(depth[:, 0::2, 1::2], depth[:, 1::2, 1::2]))
+    dx, dy = target_xy[:, 0] - pose[:, 0], target_xy[:, 1] - pose[:, 1]
+    bearing = xp.remainder(xp.arctan2(dy, dx) - pose[:, 2] + math.pi, 2 * math.pi) - math.pi
+    target = xp.stack([xp.hypot(dx, dy), bearing], 1)
+    return dict(rgb=rgb, depth=depth, target=target, prev_velocity=prev_velocity,
+                prev_reward=last_reward[:, None])
 
 
 def _pitch_quat(pitch: float) -> list[float]:

@@ -14,7 +14,6 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import trimesh
 
 from factorynav.tasks import factory_plan as fp

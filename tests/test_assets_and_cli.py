@@ -1,0 +1,75 @@
+"""Mesh assets (generated, cached, loaded with collision) and the command line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from factorynav.tasks import factory_plan as fp
+from factorynav.tasks import scene_builder as sb
+
+
+def test_assets_are_written_once_and_deterministic(tmp_path, monkeypatch):
+    monkeypatch.setenv("FACTORYNAV_CACHE", str(tmp_path))
+    plan = fp.build_plan(0)
+    folder, manifest = sb.ensure_assets(plan)
+    assert folder.parent == tmp_path / "assets"
+    files = sorted(p.name for p in folder.iterdir())
+    assert "manifest.json" in files
+    assert any(f.startswith("visual_region1_") for f in files)
+    assert {f"collision_{g}.obj" for g in ("walls", "region1", "region2", "region3", "region4")} <= set(files)
+    n_parts = sum(len(__import__("factorynav.tasks.props", fromlist=["x"]).prop_parts(p.kind)) for p in plan.props)
+    assert sb.count_collision_pieces(manifest) == n_parts + len(plan.walls)
+    for v in manifest["visual"]:
+        assert len(v["rgba"]) == 4
+    stamp = (folder / "manifest.json").stat().st_mtime_ns
+    folder2, manifest2 = sb.ensure_assets(plan)  # cached: not rebuilt
+    assert folder2 == folder and (folder / "manifest.json").stat().st_mtime_ns == stamp
+    assert manifest2 == json.loads((folder / "manifest.json").read_text())
+
+
+def test_collision_file_holds_one_object_per_convex_part(tmp_path, monkeypatch):
+    monkeypatch.setenv("FACTORYNAV_CACHE", str(tmp_path))
+    folder, manifest = sb.ensure_assets(fp.build_plan(0))
+    text = (folder / "collision_region1.obj").read_text()
+    entry = next(c for c in manifest["collision"] if c["group"] == "region1")
+    assert text.count("\no ") == entry["pieces"]
+
+
+def _cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "factorynav.benchmark.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_cli_lists_tasks():
+    out = _cli("tasks")
+    assert out.returncode == 0, out.stderr
+    for tid in ("FactoryNav-Region1-v0", "FactoryNav-Region4-v0", "FactoryNav-Full-v0"):
+        assert tid in out.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (("render-episode", "--task", "FactoryNav-Region9-v0"), "unknown task 'FactoryNav-Region9-v0'; accepted:"),
+    (("render-episode", "--task", "FactoryNav-Region1-v0", "--split", "val"), "unknown split 'val'; accepted: train, heldout"),
+    (("render-episode", "--task", "FactoryNav-Region1-v0", "--episode", "500"), "out of range"),
+    (("speed", "--steps", "3"), "--steps must be at least 100"),
+])
+def test_cli_bad_input_is_one_clear_line(args, message):
+    out = _cli(*args)
+    assert out.returncode == 2
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_cli_draws_the_map_and_a_first_person_strip(tmp_path):
+    import imageio.v3 as iio
+
+    out = _cli("draw", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    m = iio.imread(tmp_path / "factory_map.png")
+    strip = iio.imread(tmp_path / "first_person_rgbd.png")
+    assert m.shape[0] > 500 and m.shape[1] > 500
+    assert strip.shape[1] == 4 * (64 + 2 + 64) and strip.std() > 10

@@ -6,6 +6,11 @@
     factorynav render-episode --task T ...   just a first-person strip of one episode
     factorynav speed                         env steps/s against the raw-SAPIEN ceiling
     factorynav generate-episodes --check     regenerate the episodes and compare with the shipped file
+    factorynav agents                        the registered agents (built-in, decorated, plug-ins)
+    factorynav evaluate --agent A --task T   evaluate one agent on one task and split (resumable)
+    factorynav benchmark --agent A           evaluate on all five tasks and both splits
+    factorynav validate FILE...              check results files against the schema and episodes
+    factorynav leaderboard                   rebuild tables, figures and LEADERBOARD.md from results
 
 Every command answers bad input with one line naming what was wrong and what is accepted.
 """
@@ -103,6 +108,134 @@ def cmd_generate_episodes(args) -> None:
     print(json.dumps(payload["episode_stats"], indent=1))
 
 
+def _parse_kwargs(text: str | None) -> dict:
+    if not text:
+        return {}
+    try:
+        kw = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise CliError(f"--agent-kwargs must be a JSON object, e.g. '{{\"seed\": 3}}': {e}") from None
+    if not isinstance(kw, dict):
+        raise CliError(f"--agent-kwargs must be a JSON object, got {type(kw).__name__}")
+    return kw
+
+
+def _parse_int_list(text: str | None, what: str) -> list[int]:
+    if not text:
+        return []
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise CliError(f"{what} takes comma-separated episode indices, e.g. 0,5,9; got {text!r}") from None
+
+
+def cmd_agents(args) -> None:
+    from factorynav.benchmark.agents import list_agents, resolve_agent
+
+    for e in list_agents():
+        try:
+            cls = resolve_agent(e.name)
+            flags = " (privileged)" if cls.privileged else ""
+            doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+            print(f"  {e.name:24s} v{cls.version:6s} {e.source:22s}{flags} {doc}")
+        except Exception as err:  # a broken plug-in is listed with its error, not hidden
+            print(f"  {e.name:24s} {'':7s} {e.source:22s} cannot be loaded: {err}")
+
+
+def _eval_config(args, task: str, split: str, out: str | None):
+    from factorynav.benchmark.evaluate import EvalConfig
+
+    return EvalConfig(agent=args.agent, task=task, split=split, episodes=args.episodes, seed=args.seed,
+                      workers=args.workers, out=out, agent_kwargs=_parse_kwargs(args.agent_kwargs),
+                      video_episodes=_parse_int_list(getattr(args, "video", None), "--video"),
+                      video_dir=getattr(args, "video_dir", None), progress=not args.no_progress,
+                      wandb=args.wandb_mode != "disabled", wandb_project=args.wandb_project,
+                      wandb_entity=args.wandb_entity, wandb_mode=args.wandb_mode, wandb_dir=args.wandb_dir)
+
+
+def cmd_evaluate(args) -> None:
+    from factorynav.benchmark.evaluate import evaluate, format_summary
+    from factorynav.tasks import episodes as ep
+
+    _check_choice(args.task, _task_ids(), "task")
+    _check_choice(args.split, list(ep.SPLITS), "split")
+    cfg = _eval_config(args, args.task, args.split, args.out)
+    summary = evaluate(cfg)
+    print(f"{args.agent} on {args.task}/{args.split}: {format_summary(summary)}")
+    print(f"results: {cfg.results_path()}")
+
+
+def cmd_benchmark(args) -> None:
+    from factorynav.benchmark.evaluate import evaluate, format_summary
+    from factorynav.tasks import episodes as ep
+
+    tasks = _task_ids() if args.tasks == "all" else args.tasks.split(",")
+    splits = list(ep.SPLITS) if args.splits == "both" else args.splits.split(",")
+    for t in tasks:
+        _check_choice(t, _task_ids(), "task")
+    for s in splits:
+        _check_choice(s, list(ep.SPLITS), "split")
+    for split in splits:
+        for task in tasks:
+            name = args.agent.replace(":", "_").replace("/", "_")
+            out = Path(args.results_dir) / name / f"{task}-{split}-seed{args.seed}.jsonl"
+            summary = evaluate(_eval_config(args, task, split, str(out)))
+            print(f"{task:24s} {split:8s} {format_summary(summary)}", flush=True)
+
+
+def cmd_validate(args) -> None:
+    from factorynav.leaderboard.results import ResultsError, validate_file
+
+    bad = 0
+    for path in args.files:
+        try:
+            run = validate_file(path, require_complete=args.complete)
+            print(f"ok       {path}  ({run.header['agent']['name']}, {run.header['task']}/{run.header['split']}, "
+                  f"{len(run.records)} episodes)")
+        except ResultsError as e:
+            bad += 1
+            print(f"rejected {e}", file=sys.stderr)
+    if bad:
+        raise CliError(f"{bad} of {len(args.files)} results files rejected")
+
+
+def cmd_leaderboard(args) -> None:
+    from factorynav.leaderboard import tables
+
+    files = sorted(Path(args.results_dir).rglob("*.jsonl"))
+    if not files:
+        raise CliError(f"no results files (*.jsonl) under {args.results_dir}")
+    built = tables.build(files, args.out)
+    for r in built["rejected"]:
+        print(f"rejected: {r}", file=sys.stderr)
+    print(f"{len(built['headers'])} runs -> {Path(args.out) / 'LEADERBOARD.md'} and {len(built['written']) - 1} tables/figures")
+    if args.wandb_mode != "disabled":
+        from factorynav.leaderboard.wandb_log import log_comparison
+
+        named = {f"{m}_{s}": tables.table(built["runs"], m, s) for s in tables.SPLITS for m in tables.TABLE_METRICS}
+        figs = {f"success_{s}": str(Path(args.out) / "figures" / f"success_{s}.png") for s in tables.SPLITS}
+        run_id = log_comparison(named, figs, project=args.wandb_project, entity=args.wandb_entity,
+                                mode=args.wandb_mode, directory=args.wandb_dir)
+        print(f"wandb comparison run {run_id} ({args.wandb_mode})")
+
+
+def _add_eval_args(s) -> None:
+    s.add_argument("--agent", required=True, help="a registered agent name or module:Class")
+    s.add_argument("--agent-kwargs", default=None, help="JSON object passed to the agent's constructor")
+    s.add_argument("--episodes", type=int, default=None, help="only the first N episodes")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=1, help="worker processes, each with its own env")
+    s.add_argument("--no-progress", action="store_true")
+    _add_wandb_args(s)
+
+
+def _add_wandb_args(s) -> None:
+    s.add_argument("--wandb-mode", default="offline", help="offline (default), online or disabled")
+    s.add_argument("--wandb-project", default="factorynav")
+    s.add_argument("--wandb-entity", default=None)
+    s.add_argument("--wandb-dir", default=None, help="where wandb writes (default: ./wandb)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="factorynav", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
@@ -138,6 +271,36 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="where to write (default: the shipped file)")
     s.add_argument("--check", action="store_true", help="only check that generation reproduces the shipped file")
     s.set_defaults(func=cmd_generate_episodes)
+
+    s = sub.add_parser("agents", help="list the registered agents")
+    s.set_defaults(func=cmd_agents)
+
+    s = sub.add_parser("evaluate", help="evaluate an agent on one task and split")
+    s.add_argument("--task", required=True)
+    s.add_argument("--split", default="heldout")
+    s.add_argument("--out", default=None, help="results file (.jsonl); an existing one is resumed")
+    s.add_argument("--video", default=None, help="episode indices to record as MP4, e.g. 0,5")
+    s.add_argument("--video-dir", default=None)
+    _add_eval_args(s)
+    s.set_defaults(func=cmd_evaluate)
+
+    s = sub.add_parser("benchmark", help="evaluate an agent on every task and split into a results folder")
+    s.add_argument("--tasks", default="all", help="comma-separated task ids, or all")
+    s.add_argument("--splits", default="both", help="train, heldout, or both")
+    s.add_argument("--results-dir", default="leaderboard/results")
+    _add_eval_args(s)
+    s.set_defaults(func=cmd_benchmark)
+
+    s = sub.add_parser("validate", help="check results files")
+    s.add_argument("files", nargs="+")
+    s.add_argument("--complete", action="store_true", help="also require every episode of the split")
+    s.set_defaults(func=cmd_validate)
+
+    s = sub.add_parser("leaderboard", help="rebuild the leaderboard page, tables and figures from results files")
+    s.add_argument("--results-dir", default="leaderboard/results")
+    s.add_argument("--out", default="leaderboard")
+    _add_wandb_args(s)
+    s.set_defaults(func=cmd_leaderboard)
     return p
 
 
@@ -150,6 +313,10 @@ def main(argv: list[str] | None = None) -> int:
         args.out = str(DEFAULT_EPISODES_PATH)
     from factorynav.tasks.episodes import EpisodeFileError
 
+    if getattr(args, "wandb_mode", "offline") not in ("offline", "online", "disabled"):
+        print(f"factorynav {args.command}: error: unknown --wandb-mode {args.wandb_mode!r}; "
+              "accepted: offline, online, disabled", file=sys.stderr)
+        return 2
     try:
         args.func(args)
     except (CliError, EpisodeFileError, ValueError, KeyError) as e:

@@ -1,0 +1,92 @@
+"""Metrics, each defined once, over per-episode records (dicts as written by the evaluator).
+
+`METRICS` maps a name to a function of a list of records; tables and summaries pick metrics by
+name. Adding a metric is adding one function here with `@metric`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+Records = list[dict]
+METRICS: dict[str, Callable[[Records], float]] = {}
+
+
+def metric(name: str):
+    def deco(fn):
+        METRICS[name] = fn
+        return fn
+
+    return deco
+
+
+def episode_spl(success: bool, geodesic: float, path_length: float) -> float:
+    """SPL of one episode (Anderson et al. 2018): S * l / max(p, l), l the shortest-path length."""
+    if not success:
+        return 0.0
+    if geodesic <= 0:
+        raise ValueError(f"geodesic distance must be positive, got {geodesic}")
+    return geodesic / max(path_length, geodesic)
+
+
+def _mean(values) -> float:
+    values = list(values)
+    return float(sum(values) / len(values)) if values else float("nan")
+
+
+@metric("success_rate")
+def success_rate(records: Records) -> float:
+    return _mean(bool(r["success"]) for r in records)
+
+
+@metric("spl")
+def spl(records: Records) -> float:
+    return _mean(episode_spl(r["success"], r["geodesic_distance"], r["path_length"]) for r in records)
+
+
+@metric("collision_rate")
+def collision_rate(records: Records) -> float:
+    return _mean(bool(r["collision"]) for r in records)
+
+
+@metric("timeout_rate")
+def timeout_rate(records: Records) -> float:
+    return _mean(bool(r["timeout"]) for r in records)
+
+
+@metric("error_rate")
+def error_rate(records: Records) -> float:
+    return _mean(r.get("error") is not None for r in records)
+
+
+@metric("mean_steps")
+def mean_steps(records: Records) -> float:
+    return _mean(r["steps"] for r in records)
+
+
+@metric("mean_wall_time_s")
+def mean_wall_time(records: Records) -> float:
+    return _mean(r["wall_time_s"] for r in records)
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95 % Wilson score interval for a success rate (default z)."""
+    if n <= 0:
+        return (float("nan"), float("nan"))
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, {n}], got {successes}")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarize(records: Records) -> dict:
+    out = {name: fn(records) for name, fn in METRICS.items()}
+    k = sum(bool(r["success"]) for r in records)
+    lo, hi = wilson_interval(k, len(records))
+    out.update(episodes=len(records), successes=k, success_ci95_low=lo, success_ci95_high=hi,
+               errors=sum(r.get("error") is not None for r in records))
+    return out

@@ -1,0 +1,234 @@
+"""The results-file format, its writer with crash-safe resume, and its validator.
+
+A results file is JSON Lines. Line 1 is the header:
+
+    {"format": "factorynav-results", "version": 1, "type": "header",
+     "agent": {"name", "spec", "version", "privileged", "checkpoint_hash", "kwargs"},
+     "task", "split", "seed", "episodes_hash", "date", "code_revision", "factorynav_version"}
+
+every further line one episode:
+
+    {"type": "episode", "episode_id", "episode_index", "success", "collision", "timeout", "steps",
+     "path_length", "geodesic_distance", "final_distance", "spl", "wall_time_s", "error"}
+
+`validate_file` rejects, with the reason, a file that breaks this schema, whose episodes hash is not
+the shipped episodes', whose episodes do not match the shipped ones, or whose SPL does not follow
+from its own success, geodesic distance and path length.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+RESULTS_FORMAT = "factorynav-results"
+RESULTS_VERSION = 1
+IDENTITY_FIELDS = ("task", "split", "seed", "episodes_hash")
+AGENT_IDENTITY_FIELDS = ("spec", "version", "checkpoint_hash", "kwargs")
+
+EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
+    "episode_id": (str,), "episode_index": (int,), "success": (bool,), "collision": (bool,),
+    "timeout": (bool,), "steps": (int,), "path_length": (int, float), "geodesic_distance": (int, float),
+    "final_distance": (int, float), "spl": (int, float), "wall_time_s": (int, float),
+    "error": (str, type(None)),
+}
+HEADER_FIELDS: dict[str, tuple[type, ...]] = {
+    "format": (str,), "version": (int,), "type": (str,), "agent": (dict,), "task": (str,), "split": (str,),
+    "seed": (int,), "episodes_hash": (str,), "date": (str,), "code_revision": (str,),
+    "factorynav_version": (str,),
+}
+AGENT_FIELDS: dict[str, tuple[type, ...]] = {
+    "name": (str,), "spec": (str,), "version": (str,), "privileged": (bool,),
+    "checkpoint_hash": (str, type(None)), "kwargs": (dict,),
+}
+
+
+class ResultsError(ValueError):
+    """A results file that is malformed, tampered with, or not for the shipped episodes."""
+
+
+def code_revision() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        if rev.returncode == 0:
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                                   capture_output=True, text=True, timeout=5).stdout.strip()
+            return rev.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return "unknown"
+
+
+def make_header(*, agent_name, agent_spec, agent_version, privileged, checkpoint_hash, agent_kwargs, task, split,
+                seed, episodes_hash) -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        fn_version = version("factorynav")
+    except PackageNotFoundError:
+        fn_version = "unknown"
+    return {
+        "format": RESULTS_FORMAT, "version": RESULTS_VERSION, "type": "header",
+        "agent": {"name": agent_name, "spec": agent_spec, "version": agent_version, "privileged": privileged,
+                  "checkpoint_hash": checkpoint_hash, "kwargs": dict(agent_kwargs)},
+        "task": task, "split": split, "seed": seed, "episodes_hash": episodes_hash,
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "code_revision": code_revision(), "factorynav_version": fn_version,
+    }
+
+
+@dataclass
+class Run:
+    path: Path
+    header: dict
+    records: list[dict]
+
+
+def _read_lines(path: Path) -> tuple[list[dict], int]:
+    """Parsed lines, and the byte offset after the last complete line (a torn tail is ignored)."""
+    data = path.read_bytes()
+    out, good_end, start = [], 0, 0
+    while start < len(data):
+        nl = data.find(b"\n", start)
+        if nl < 0:
+            break  # no newline: a write that was cut off
+        line = data[start:nl].strip()
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                raise ResultsError(f"{path}: line {len(out) + 1} is not valid JSON ({e})") from None
+        good_end = start = nl + 1
+    return out, good_end
+
+
+def read_run(path: str | Path) -> Run:
+    path = Path(path)
+    if not path.is_file():
+        raise ResultsError(f"results file not found: {path}")
+    lines, _ = _read_lines(path)
+    if not lines:
+        raise ResultsError(f"{path}: empty results file (no header line)")
+    header, records = lines[0], lines[1:]
+    _check_fields(header, HEADER_FIELDS, f"{path}: header")
+    if header["format"] != RESULTS_FORMAT or header["type"] != "header":
+        raise ResultsError(f"{path}: not a FactoryNav results file (format must be {RESULTS_FORMAT!r})")
+    if header["version"] != RESULTS_VERSION:
+        raise ResultsError(f"{path}: results version {header['version']}; this FactoryNav reads version {RESULTS_VERSION}")
+    _check_fields(header["agent"], AGENT_FIELDS, f"{path}: header.agent")
+    for i, r in enumerate(records, start=2):
+        if r.get("type") != "episode":
+            raise ResultsError(f"{path}: line {i} has type {r.get('type')!r}, expected 'episode'")
+        _check_fields(r, EPISODE_FIELDS, f"{path}: line {i}")
+    return Run(path, header, records)
+
+
+def _check_fields(obj, fields: dict, where: str) -> None:
+    if not isinstance(obj, dict):
+        raise ResultsError(f"{where}: expected a JSON object, got {type(obj).__name__}")
+    missing = [k for k in fields if k not in obj]
+    if missing:
+        raise ResultsError(f"{where}: missing field(s) {missing}")
+    for k, types in fields.items():
+        v = obj[k]
+        ok = isinstance(v, types) and not (isinstance(v, bool) and bool not in types)
+        if not ok:
+            names = " or ".join("null" if t is type(None) else t.__name__ for t in types)
+            raise ResultsError(f"{where}: field {k!r} must be {names}, got {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ResultsError(f"{where}: field {k!r} must be finite, got {v!r}")
+
+
+def open_for_append(path: str | Path, header: dict) -> set[int]:
+    """Create the file with `header`, or check it belongs to the same run; returns finished episodes.
+
+    A torn last line (the process was killed mid-write) is cut off so it is evaluated again.
+    """
+    path = Path(path)
+    if not path.exists() or path.stat().st_size == 0:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w") as f:
+            f.write(json.dumps(header, sort_keys=True) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        return set()
+    _, good_end = _read_lines(path)
+    if good_end < path.stat().st_size:
+        with open(path, "r+b") as f:
+            f.truncate(good_end)
+    run = read_run(path)
+    old = run.header
+    diffs = [k for k in IDENTITY_FIELDS if old.get(k) != header.get(k)]
+    diffs += [f"agent.{k}" for k in AGENT_IDENTITY_FIELDS if old["agent"].get(k) != header["agent"].get(k)]
+    if diffs:
+        raise ResultsError(f"{path} holds a different run ({', '.join(diffs)} differ); "
+                           "resume only with the same agent, task, split, seed and episodes, or choose another --out")
+    done = [r["episode_index"] for r in run.records]
+    if len(done) != len(set(done)):
+        raise ResultsError(f"{path}: some episodes appear twice; the file was edited or written by two runs")
+    return set(done)
+
+
+class RecordWriter:
+    """Appends one line per episode and syncs it to disk before the next."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def __enter__(self):
+        self._f = open(self.path, "a")
+        return self
+
+    def write(self, record: dict) -> None:
+        self._f.write(json.dumps({"type": "episode", **record}, sort_keys=True) + "\n")
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def __exit__(self, *exc):
+        self._f.close()
+
+
+def validate_file(path: str | Path, require_complete: bool = False) -> Run:
+    """Full check against the shipped episodes; raises ResultsError with the reason."""
+    from factorynav.benchmark.metrics import episode_spl
+    from factorynav.tasks import episodes as episode_data
+
+    run = read_run(path)
+    h = run.header
+    shipped = episode_data.episodes_hash()
+    if h["episodes_hash"] != shipped:
+        raise ResultsError(f"{path}: episodes hash {h['episodes_hash'][:12]} is not the shipped episodes' "
+                           f"({shipped[:12]}); results from other episodes cannot be compared")
+    try:
+        eps = episode_data.episodes_for(h["task"], h["split"])
+    except ValueError as e:
+        raise ResultsError(f"{path}: {e}") from None
+    seen = set()
+    for r in run.records:
+        i = r["episode_index"]
+        if not 0 <= i < len(eps):
+            raise ResultsError(f"{path}: episode_index {i} outside 0..{len(eps) - 1}")
+        if i in seen:
+            raise ResultsError(f"{path}: episode {r['episode_id']} appears twice")
+        seen.add(i)
+        if r["episode_id"] != eps[i]["episode_id"]:
+            raise ResultsError(f"{path}: episode_index {i} is {eps[i]['episode_id']} in the shipped episodes, "
+                               f"not {r['episode_id']}")
+        if abs(r["geodesic_distance"] - eps[i]["geodesic_distance"]) > 1e-3:
+            raise ResultsError(f"{path}: {r['episode_id']} has geodesic distance {r['geodesic_distance']}, "
+                               f"the shipped episode has {eps[i]['geodesic_distance']}")
+        if sum((r["success"], r["collision"], r["timeout"])) > 1:
+            raise ResultsError(f"{path}: {r['episode_id']} has more than one of success/collision/timeout")
+        spl = episode_spl(r["success"], r["geodesic_distance"], r["path_length"])
+        if abs(spl - r["spl"]) > 1e-6:
+            raise ResultsError(f"{path}: {r['episode_id']} has SPL {r['spl']}, but its success, geodesic distance "
+                               f"and path length give {spl:.6f}")
+    if require_complete and len(seen) != len(eps):
+        raise ResultsError(f"{path}: {len(seen)} of {len(eps)} episodes; the leaderboard takes complete runs")
+    return run

@@ -1,0 +1,171 @@
+"""Tables in the layout of the paper's Table I, built only from results files.
+
+Rows are agents, columns region 1-4 and the entire environment; the paper's own row stands beside
+them. One table per (metric, split), each as Markdown, CSV and LaTeX, plus a bar chart of success
+with 95 % Wilson intervals, and the generated leaderboard page.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+from factorynav.benchmark import metrics
+from factorynav.leaderboard.results import ResultsError, validate_file
+
+COLUMNS = [("FactoryNav-Region1-v0", "region 1"), ("FactoryNav-Region2-v0", "region 2"),
+           ("FactoryNav-Region3-v0", "region 3"), ("FactoryNav-Region4-v0", "region 4"),
+           ("FactoryNav-Full-v0", "entire env")]
+# Table I of the paper (success rate of its distributed LSTM-PPO; split not stated there).
+PAPER_ROW_NAME = "paper (Table I)"
+PAPER_SUCCESS = {"FactoryNav-Region1-v0": 0.95, "FactoryNav-Region2-v0": 0.77, "FactoryNav-Region3-v0": 0.78,
+                 "FactoryNav-Region4-v0": 0.86, "FactoryNav-Full-v0": 0.84}
+TABLE_METRICS = {"success_rate": "success rate", "spl": "SPL", "collision_rate": "collision rate"}
+SPLITS = {"heldout": "held-out targets", "train": "training targets"}
+
+
+@dataclass
+class Cell:
+    value: float
+    episodes: int
+    successes: int
+
+
+def collect(results_files, require_complete: bool = True) -> tuple[dict, list[dict], list[str]]:
+    """{(agent, split, task): records}, the headers used, and the files rejected (with reasons)."""
+    runs, headers, rejected = {}, [], []
+    for path in sorted(results_files):
+        try:
+            run = validate_file(path, require_complete=require_complete)
+        except ResultsError as e:
+            rejected.append(str(e))
+            continue
+        h = run.header
+        label = h["agent"]["name"] + (" †" if h["agent"]["privileged"] else "")
+        key = (label, h["split"], h["task"])
+        if key in runs:
+            rejected.append(f"{path}: a second results file for {label} on {h['task']}/{h['split']}; kept the first")
+            continue
+        runs[key] = run.records
+        headers.append({**h, "path": str(path)})
+    return runs, headers, rejected
+
+
+def table(runs: dict, metric: str, split: str, paper_row: bool = True) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of strings for one (metric, split)."""
+    fn = metrics.METRICS[metric]
+    agents = sorted({a for (a, s, _t) in runs if s == split})
+    head = ["agent"] + [name for _, name in COLUMNS]
+    rows = []
+    for agent in agents:
+        row = [agent]
+        for task, _ in COLUMNS:
+            recs = runs.get((agent, split, task))
+            row.append("—" if not recs else _fmt(metric, fn(recs)))
+        rows.append(row)
+    if paper_row and metric == "success_rate":
+        rows.append([PAPER_ROW_NAME] + [_fmt(metric, PAPER_SUCCESS[t]) for t, _ in COLUMNS])
+    return head, rows
+
+
+def _fmt(metric: str, v: float) -> str:
+    return f"{100 * v:.1f} %" if metric.endswith("rate") else f"{v:.3f}"
+
+
+def to_markdown(head, rows) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(head, rows) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(head)
+    w.writerows([[c.replace(" %", "%") for c in r] for r in rows])
+    return buf.getvalue()
+
+
+def to_latex(head, rows, caption: str) -> str:
+    esc = lambda s: s.replace("%", r"\%").replace("†", r"$^\dagger$").replace("—", "--").replace("_", r"\_")  # noqa: E731
+    out = [r"\begin{table}[t]", r"\centering", f"\\caption{{{esc(caption)}}}",
+           r"\begin{tabular}{l" + "r" * (len(head) - 1) + "}", r"\toprule",
+           " & ".join(esc(h) for h in head) + r" \\", r"\midrule"]
+    out += [" & ".join(esc(c) for c in r) + r" \\" for r in rows]
+    out += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(out) + "\n"
+
+
+def bar_chart(runs: dict, split: str, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    agents = sorted({a for (a, s, _t) in runs if s == split})
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    width = 0.8 / max(1, len(agents) + 1)
+    x = np.arange(len(COLUMNS))
+    for k, agent in enumerate(agents):
+        vals, lo, hi = [], [], []
+        for task, _ in COLUMNS:
+            recs = runs.get((agent, split, task)) or []
+            n, s = len(recs), sum(bool(r["success"]) for r in recs)
+            v = s / n if n else float("nan")
+            a, b = metrics.wilson_interval(s, n) if n else (float("nan"), float("nan"))
+            vals.append(v)
+            lo.append(v - a)
+            hi.append(b - v)
+        ax.bar(x + k * width, vals, width, yerr=[lo, hi], capsize=3, label=agent)
+    ax.bar(x + len(agents) * width, [PAPER_SUCCESS[t] for t, _ in COLUMNS], width, color="lightgrey",
+           edgecolor="black", hatch="//", label=PAPER_ROW_NAME)
+    ax.set_xticks(x + width * len(agents) / 2, [name for _, name in COLUMNS])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (95 % Wilson interval)")
+    ax.set_title(f"FactoryNav success rate, {SPLITS[split]}")
+    ax.legend(fontsize=8, ncol=min(4, len(agents) + 1), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def build(results_files, out_dir: str | Path) -> dict:
+    """Write every table (MD/CSV/LaTeX), the bar charts and LEADERBOARD.md into `out_dir`."""
+    out = Path(out_dir)
+    (out / "tables").mkdir(parents=True, exist_ok=True)
+    runs, headers, rejected = collect(results_files)
+    written, sections = [], []
+    for split, split_name in SPLITS.items():
+        for metric, metric_name in TABLE_METRICS.items():
+            head, rows = table(runs, metric, split)
+            stem = out / "tables" / f"{metric}_{split}"
+            caption = f"FactoryNav {metric_name}, {split_name}"
+            for ext, text in (("md", to_markdown(head, rows)), ("csv", to_csv(head, rows)),
+                              ("tex", to_latex(head, rows, caption))):
+                Path(f"{stem}.{ext}").write_text(text)
+                written.append(f"{stem}.{ext}")
+            sections.append((caption, to_markdown(head, rows)))
+        written.append(str(bar_chart(runs, split, out / "figures" / f"success_{split}.png")))
+    page = ["# FactoryNav leaderboard", "",
+            "Generated by `factorynav leaderboard` from the results files in `leaderboard/results/`; "
+            "do not edit by hand. † marks privileged agents (they see the map and their pose). "
+            "The paper's row is its Table I (it does not say which targets it scored).", ""]
+    for caption, md in sections:
+        page += [f"## {caption}", "", md]
+    page += ["![success, held-out targets](figures/success_heldout.png)", "",
+             "## Runs", "", "| agent | version | task | split | episodes | checkpoint | code revision | date |",
+             "|---|---|---|---|---:|---|---|---|"]
+    for h in headers:
+        n = len(runs[(h["agent"]["name"] + (" †" if h["agent"]["privileged"] else ""), h["split"], h["task"])])
+        page.append(f"| {h['agent']['name']} | {h['agent']['version']} | {h['task']} | {h['split']} | {n} | "
+                    f"{(h['agent']['checkpoint_hash'] or '—')[:12]} | {h['code_revision'][:12]} | {h['date'][:10]} |")
+    if rejected:
+        page += ["", "## Rejected results files", ""] + [f"- {r}" for r in rejected]
+    (out / "LEADERBOARD.md").write_text("\n".join(page) + "\n")
+    written.append(str(out / "LEADERBOARD.md"))
+    return {"written": written, "rejected": rejected, "runs": runs, "headers": headers}

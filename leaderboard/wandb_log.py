@@ -1,0 +1,139 @@
+"""wandb logging of evaluations and leaderboard comparisons; offline by default.
+
+Every evaluation logs its config (the results header), its summary metrics and a per-episode
+`wandb.Table`. `log_comparison` logs the same tables the leaderboard shows. Mode, project, entity
+and directory are settable (`--wandb-mode online --wandb-entity me` with your own server or
+account); offline runs can be synced later with `wandb sync`.
+
+`read_offline_run` reads an offline run back from disk (the `run-*.wandb` record log and the table
+JSON files), with no server and no API key, for tests and for people who want to check what was
+logged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import zlib
+from pathlib import Path
+
+WANDB_MODES = ("offline", "online", "disabled")
+EPISODE_COLUMNS = ["episode_id", "episode_index", "success", "collision", "timeout", "steps", "path_length",
+                   "geodesic_distance", "spl", "final_distance", "wall_time_s", "error"]
+
+
+def _init(project: str, entity: str | None, mode: str, directory: str | None, **kw):
+    if mode not in WANDB_MODES:
+        raise ValueError(f"unknown wandb mode {mode!r}; accepted: {list(WANDB_MODES)}")
+    os.environ.setdefault("WANDB_SILENT", "true")
+    import wandb
+
+    if directory:
+        Path(directory).mkdir(parents=True, exist_ok=True)
+    return wandb.init(project=project, entity=entity, mode=mode, dir=directory, reinit="create_new", **kw)
+
+
+def log_evaluation(header: dict, records: list[dict], summary: dict, project: str = "factorynav",
+                   entity: str | None = None, mode: str = "offline", directory: str | None = None) -> str:
+    import wandb
+
+    agent = header["agent"]["name"]
+    run = _init(project, entity, mode, directory, job_type="evaluation",
+                name=f"{agent}-{header['task']}-{header['split']}-seed{header['seed']}",
+                config={**{k: v for k, v in header.items() if k != "type"}, "agent_name": agent},
+                tags=[agent, header["task"], header["split"]])
+    try:
+        run.log({f"eval/{k}": v for k, v in summary.items()})
+        for k, v in summary.items():
+            run.summary[f"eval/{k}"] = v
+        table = wandb.Table(columns=EPISODE_COLUMNS, data=[[r.get(c) for c in EPISODE_COLUMNS] for r in records])
+        run.log({"eval/episodes": table})
+        return run.id
+    finally:
+        run.finish()
+
+
+def log_comparison(tables: dict[str, tuple[list[str], list[list[str]]]], figures: dict[str, str] | None = None,
+                   project: str = "factorynav", entity: str | None = None, mode: str = "offline",
+                   directory: str | None = None) -> str:
+    """One run holding the leaderboard's tables (name -> (header, rows)) and figures."""
+    import wandb
+
+    run = _init(project, entity, mode, directory, job_type="comparison", name="leaderboard-comparison")
+    try:
+        payload = {f"leaderboard/{name}": wandb.Table(columns=head, data=rows) for name, (head, rows) in tables.items()}
+        for name, path in (figures or {}).items():
+            payload[f"leaderboard/{name}"] = wandb.Image(path)
+        run.log(payload)
+        return run.id
+    finally:
+        run.finish()
+
+
+# --- reading an offline run back ------------------------------------------------------------------
+_BLOCK = 32768
+_HEADER = 7  # LevelDB log: crc32 (4), length (2), type (1)
+
+
+def read_record_log(path: str | Path) -> list:
+    """The protobuf `Record`s of a `run-*.wandb` file (a LevelDB-style log with a W&B header)."""
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data = Path(path).read_bytes()
+    if data[:4] != b":W&B":
+        raise ValueError(f"{path} is not a wandb run log (no ':W&B' header)")
+    pos, records, pending = 7, [], b""
+    while pos + _HEADER <= len(data):
+        left_in_block = _BLOCK - pos % _BLOCK
+        if left_in_block < _HEADER:  # block trailer padding
+            pos += left_in_block
+            continue
+        crc, length, kind = struct.unpack("<IHB", data[pos:pos + _HEADER])
+        chunk = data[pos + _HEADER:pos + _HEADER + length]
+        pos += _HEADER + length
+        if kind == 0 and length == 0:
+            continue
+        if zlib.crc32(bytes([kind]) + chunk) & 0xFFFFFFFF != crc:
+            raise ValueError(f"{path}: corrupt record at byte {pos}")
+        if kind == 1:  # full
+            pending = chunk
+        elif kind == 2:  # first
+            pending = chunk
+            continue
+        elif kind == 3:  # middle
+            pending += chunk
+            continue
+        elif kind == 4:  # last
+            pending += chunk
+        rec = pb.Record()
+        rec.ParseFromString(pending)
+        records.append(rec)
+        pending = b""
+    return records
+
+
+def read_offline_run(run_dir: str | Path) -> dict:
+    """{'config', 'history', 'summary', 'tables'} of an offline run folder."""
+    run_dir = Path(run_dir)
+    logs = list(run_dir.glob("run-*.wandb"))
+    if not logs:
+        raise FileNotFoundError(f"no run-*.wandb file in {run_dir}")
+    config, history, summary = {}, [], {}
+    for rec in read_record_log(logs[0]):
+        kind = rec.WhichOneof("record_type")
+        if kind == "run":
+            for item in rec.run.config.update:
+                config[item.key] = json.loads(item.value_json)
+        elif kind == "config":
+            for item in rec.config.update:
+                config[item.key] = json.loads(item.value_json)
+        elif kind == "history":
+            history.append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in rec.history.item})
+        elif kind == "summary":
+            for i in rec.summary.update:
+                summary[i.key or "/".join(i.nested_key)] = json.loads(i.value_json)
+    tables = {}
+    for p in (run_dir / "files" / "media" / "table").rglob("*.table.json"):
+        tables[p.name] = json.loads(p.read_text())
+    return {"config": config, "history": history, "summary": summary, "tables": tables}

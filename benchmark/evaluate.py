@@ -13,9 +13,7 @@
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
-import os
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -74,7 +72,7 @@ def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict
     episode = base.current_episodes[0]
     rec = dict(episode_id=episode["episode_id"], episode_index=index, success=False, collision=False,
                timeout=False, steps=0, path_length=0.0, geodesic_distance=float(episode["geodesic_distance"]),
-               final_distance=float(info["distance_to_target"]), spl=0.0, wall_time_s=0.0, error=None)
+               final_distance=round(float(info["distance_to_target"]), 4), spl=0.0, wall_time_s=0.0, error=None)
     error = None
     try:
         agent.reset(seed=seed + index)
@@ -102,8 +100,9 @@ def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict
             rec.update(success=bool(info["success"]), collision=bool(info["collision"]),
                        timeout=bool(truncated and not terminated))
             break
-    rec["path_length"] = float(info["path_length"])
-    rec["final_distance"] = float(info["distance_to_target"])
+    # 0.1 mm: below that, PhysX's float32 contact solve differs with the process's history
+    rec["path_length"] = round(float(info["path_length"]), 4)
+    rec["final_distance"] = round(float(info["distance_to_target"]), 4)
     rec["error"] = error
     rec["spl"] = metrics.episode_spl(rec["success"], rec["geodesic_distance"], rec["path_length"])
     rec["wall_time_s"] = round(time.perf_counter() - t0, 4)
@@ -201,5 +200,3 @@ def format_summary(summary: dict) -> str:
             f"timeouts {summary['timeout_rate']:.1%}  errors {summary['errors']}  "
             f"mean steps {summary['mean_steps']:.1f}  ({summary['episodes']} episodes)")
 
-
-__all__ = ["EvalConfig", "evaluate", "run_episode", "format_summary", "json", "os"]

@@ -31,7 +31,7 @@ import torch
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils.structs.pose import Pose
-from mani_skill.utils.structs.types import SimConfig
+from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from factorynav.tasks import episodes as episode_data
 from factorynav.tasks import factory_plan as fp
@@ -121,7 +121,11 @@ class FactoryNavEnv(BaseEnv):
     @property
     def _default_sim_config(self):
         # sub-scenes on the GPU backend must sit further apart than the factory is wide
-        return SimConfig(sim_freq=SIM_FREQ, control_freq=CONTROL_FREQ, spacing=80)
+        # An episode's physics must not depend on the episodes before it, or resumed and sharded
+        # evaluations would not repeat uninterrupted ones: persistent contact manifolds (PCM)
+        # carried 1e-4 m of history into the next episode's first contact; without them 1e-8 m.
+        return SimConfig(sim_freq=SIM_FREQ, control_freq=CONTROL_FREQ, spacing=80,
+                         scene_config=SceneConfig(enable_enhanced_determinism=True, enable_pcm=False))
 
     @property
     def _default_sensor_configs(self):
@@ -180,6 +184,14 @@ class FactoryNavEnv(BaseEnv):
         qpos[:, :3] = start
         self.agent.robot.set_qpos(qpos)  # set_* on a partial reset writes only env_idx's rows
         self.agent.robot.set_qvel(torch.zeros_like(qpos))
+        if not self.gpu_sim_enabled:  # PhysX keeps joint accelerations/forces across a teleport
+            art = self.agent.robot._objs[0]
+            art.set_qacc(np.zeros(art.dof, np.float32))
+            art.set_qf(np.zeros(art.dof, np.float32))
+        # the last episode's velocity targets would otherwise push the first physics sub-steps
+        self.agent.robot.set_joint_drive_velocity_targets(
+            torch.zeros(k, 3, device=self.device), self.agent.controller.joints,
+            self.agent.controller.active_joint_indices)
         target = self._ep_target[idx]
         self.target_xy = self.target_xy.index_put((env_idx,), target)
         pose_p = torch.zeros(k, 3, device=self.device)

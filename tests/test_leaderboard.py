@@ -1,0 +1,141 @@
+"""Results files (schema, validation, rejection) and the tables built from them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from factorynav.leaderboard import results as rio
+from factorynav.leaderboard import tables
+from factorynav.tasks import episodes as ep
+
+REPO = Path(__file__).resolve().parents[1]
+SUCCESSES = {"alpha": {"FactoryNav-Region1-v0": 90, "FactoryNav-Region2-v0": 80, "FactoryNav-Region3-v0": 70,
+                       "FactoryNav-Region4-v0": 60, "FactoryNav-Full-v0": 50},
+             "beta": {t: 100 for t in tables.PAPER_SUCCESS}}
+
+
+def write_results(path: Path, agent: str, task: str, split: str, successes: int, privileged=False) -> Path:
+    """A complete, valid results file: the first `successes` episodes succeed (SPL 0.8, or 1.0 for
+    a privileged agent), the others end in a collision."""
+    header = rio.make_header(agent_name=agent, agent_spec=agent, agent_version="1", privileged=privileged,
+                             checkpoint_hash=None, agent_kwargs={}, task=task, split=split, seed=0,
+                             episodes_hash=ep.episodes_hash())
+    header["date"], header["code_revision"] = "2026-12-12T00:00:00+00:00", "0123456789abcdef"
+    lines = [header]
+    for i, e in enumerate(ep.episodes_for(task, split)):
+        ok = i < successes
+        geo = e["geodesic_distance"]
+        path_len = geo * (1.0 if privileged else 1.25) if ok else geo / 2
+        spl = (1.0 if privileged else 0.8) if ok else 0.0
+        lines.append({"type": "episode", "episode_id": e["episode_id"], "episode_index": i, "success": ok,
+                      "collision": not ok, "timeout": False, "steps": 100, "path_length": path_len,
+                      "geodesic_distance": geo, "final_distance": 0.3 if ok else 5.0, "spl": spl,
+                      "wall_time_s": 1.0, "error": None})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    return path
+
+
+@pytest.fixture
+def results_dir(tmp_path):
+    for agent, by_task in SUCCESSES.items():
+        for task, k in by_task.items():
+            write_results(tmp_path / "results" / agent / f"{task}-heldout.jsonl", agent, task, "heldout", k,
+                          privileged=(agent == "beta"))
+    return tmp_path / "results"
+
+
+EXPECTED_SUCCESS_MD = """\
+| agent | region 1 | region 2 | region 3 | region 4 | entire env |
+|---|---:|---:|---:|---:|---:|
+| alpha | 90.0 % | 80.0 % | 70.0 % | 60.0 % | 50.0 % |
+| beta † | 100.0 % | 100.0 % | 100.0 % | 100.0 % | 100.0 % |
+| paper (Table I) | 95.0 % | 77.0 % | 78.0 % | 86.0 % | 84.0 % |
+"""
+EXPECTED_SPL_MD = """\
+| agent | region 1 | region 2 | region 3 | region 4 | entire env |
+|---|---:|---:|---:|---:|---:|
+| alpha | 0.720 | 0.640 | 0.560 | 0.480 | 0.400 |
+| beta † | 1.000 | 1.000 | 1.000 | 1.000 | 1.000 |
+"""
+
+
+def test_table_builder_reproduces_the_expected_tables(results_dir, tmp_path):
+    built = tables.build(sorted(results_dir.rglob("*.jsonl")), tmp_path / "out")
+    assert built["rejected"] == []
+    out = tmp_path / "out" / "tables"
+    assert (out / "success_rate_heldout.md").read_text() == EXPECTED_SUCCESS_MD
+    assert (out / "spl_heldout.md").read_text() == EXPECTED_SPL_MD
+    assert (out / "collision_rate_heldout.md").read_text().splitlines()[2] == \
+        "| alpha | 10.0 % | 20.0 % | 30.0 % | 40.0 % | 50.0 % |"
+    csv = (out / "success_rate_heldout.csv").read_text().splitlines()
+    assert csv[0] == "agent,region 1,region 2,region 3,region 4,entire env"
+    assert csv[1] == "alpha,90.0%,80.0%,70.0%,60.0%,50.0%"
+    tex = (out / "success_rate_heldout.tex").read_text()
+    assert r"alpha & 90.0 \% & 80.0 \%" in tex and r"beta $^\dagger$" in tex and r"\toprule" in tex
+    # no training-split results yet: the agents show no cells, the paper row is still there
+    assert (out / "success_rate_train.md").read_text().splitlines()[-1].startswith("| paper (Table I) | 95.0 %")
+    page = (tmp_path / "out" / "LEADERBOARD.md").read_text()
+    assert "do not edit by hand" in page and EXPECTED_SUCCESS_MD in page
+    assert (tmp_path / "out" / "figures" / "success_heldout.png").stat().st_size > 10_000
+
+
+def test_tampered_results_are_rejected_with_a_reason(results_dir, tmp_path):
+    src = results_dir / "alpha" / "FactoryNav-Region1-v0-heldout.jsonl"
+    lines = src.read_text().splitlines()
+
+    def variant(name, edit):
+        rows = [json.loads(x) for x in lines]
+        edit(rows)
+        p = tmp_path / name
+        p.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        return p
+
+    cases = {
+        "flipped.jsonl": (lambda r: r[-1].update(success=True, collision=False), "SPL"),
+        "hash.jsonl": (lambda r: r[0].update(episodes_hash="0" * 64), "not the shipped episodes"),
+        "geo.jsonl": (lambda r: r[3].update(geodesic_distance=1.0), "geodesic distance"),
+        "id.jsonl": (lambda r: r[2].update(episode_id="R1-heldout-077"), "in the shipped episodes"),
+        "dup.jsonl": (lambda r: r.append(dict(r[1])), "appears twice"),
+        "missing.jsonl": (lambda r: r[1].pop("spl"), "missing field(s) ['spl']"),
+        "type.jsonl": (lambda r: r[1].update(steps="many"), "field 'steps' must be int"),
+        "fmt.jsonl": (lambda r: r[0].update(format="other"), "not a FactoryNav results file"),
+        "both.jsonl": (lambda r: r[1].update(collision=True), "more than one of success/collision/timeout"),
+    }
+    for name, (edit, reason) in cases.items():
+        with pytest.raises(rio.ResultsError, match=reason.replace("(", r"\(").replace(")", r"\)")
+                           .replace("[", r"\[").replace("]", r"\]")):
+            rio.validate_file(variant(name, edit))
+    short = variant("short.jsonl", lambda r: r.__delitem__(slice(50, None)))
+    rio.validate_file(short)  # a partial run is a valid file...
+    with pytest.raises(rio.ResultsError, match="49 of 100 episodes"):  # header + 49 lines kept
+        rio.validate_file(short, require_complete=True)  # ...but not a leaderboard entry
+    built = tables.build([src, variant("flipped.jsonl", cases["flipped.jsonl"][0])], tmp_path / "out")
+    assert len(built["rejected"]) == 1 and "SPL" in built["rejected"][0]
+    assert "Rejected results files" in (tmp_path / "out" / "LEADERBOARD.md").read_text()
+
+
+def test_cli_validate(results_dir, tmp_path):
+    import subprocess
+    import sys
+
+    good = results_dir / "beta" / "FactoryNav-Full-v0-heldout.jsonl"
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("not json\n")
+    out = subprocess.run([sys.executable, "-m", "factorynav.benchmark.cli", "validate", str(good), str(bad)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "ok" in out.stdout and "not valid JSON" in out.stderr and "1 of 2 results files rejected" in out.stderr
+
+
+def test_shipped_leaderboard_is_generated_from_the_shipped_results(tmp_path):
+    files = sorted((REPO / "leaderboard" / "results").rglob("*.jsonl"))
+    if not files:
+        pytest.skip("no results files shipped yet")
+    tables.build(files, tmp_path)
+    assert (tmp_path / "LEADERBOARD.md").read_text() == (REPO / "leaderboard" / "LEADERBOARD.md").read_text()
+    for f in (tmp_path / "tables").iterdir():
+        assert f.read_text() == (REPO / "leaderboard" / "tables" / f.name).read_text(), f.name

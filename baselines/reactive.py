@@ -1,6 +1,12 @@
-"""`reactive`: map-less and non-learning. Steers towards the polar target and avoids obstacles
-seen in the depth image (a vector-field-histogram over the image columns), with a short memory
-that commits to one side when it stops making progress. The bar a learned agent must clear.
+"""`reactive`: map-less and non-learning. A dynamic-window planner on what the depth camera saw.
+
+Each step it turns the depth image into obstacle points (pixels nearer than the floor would be),
+keeps the points of the last few seconds in an odometry frame integrated from its own velocity
+commands (so obstacles that left the 72-degree view still count when the robot turns past them),
+then scores a fan of (linear, angular) commands by simulating one second ahead: collision-free
+first, then progress towards the polar target, heading and clearance. When it stops making
+progress it commits to following obstacles on one side for a while. No map, no learning: the bar
+a learned agent must clear.
 """
 
 from __future__ import annotations
@@ -10,91 +16,127 @@ import math
 import numpy as np
 
 from factorynav.benchmark.agents import Agent, register_agent
-from factorynav.tasks.nav_env import CAMERA_FOVY, DEPTH_SHAPE, RGB_SHAPE
+from factorynav.tasks.nav_env import CAMERA_FOVY, CONTROL_FREQ, RGB_SHAPE
 from factorynav.tasks.robot import ACTION_HIGH
 
 CAMERA_HEIGHT = 0.36  # metres above the floor (the robot's camera link)
+CAMERA_FORWARD = 0.2  # metres ahead of the base's centre
+DT = 1.0 / CONTROL_FREQ
 
 
 def _camera_geometry():
-    h, w = DEPTH_SHAPE[:2]
-    fy = (h / 2) / math.tan(CAMERA_FOVY / 2)
-    fx = fy  # square pixels: the depth image keeps the RGB image's aspect ratio
-    rows = (np.arange(h) + 0.5 - h / 2) / fy  # tan of the angle below the optical axis
-    cols = -(np.arange(w) + 0.5 - w / 2) / fx  # tan of the angle to the left
-    # the depth the floor would have in each row (inf at and above the horizon)
+    """Per depth column: tan of the bearing; per depth row: the depth the floor would have."""
+    h, w = RGB_SHAPE[:2]
+    f = (h / 2) / math.tan(CAMERA_FOVY / 2)  # square pixels
+    # each depth pixel is the nearest of a 2x2 block: its floor is the lower RGB row's floor
+    rows = (np.arange(1, h, 2) + 0.5 - h / 2) / f
+    cols = -((np.arange(0, w, 2) + 1.0) - w / 2) / f
     with np.errstate(divide="ignore"):
         floor = np.where(rows > 1e-6, CAMERA_HEIGHT / rows, np.inf)
-    return np.arctan(cols), np.sqrt(1 + cols**2), floor
+    return cols, floor
 
 
 @register_agent("reactive")
 class ReactiveAgent(Agent):
-    version = "1"
+    """Map-less dynamic-window obstacle avoidance on depth, steering to the polar target."""
 
-    def __init__(self, safe_distance: float = 0.9, robot_half_width: float = 0.3):
-        self.safe_distance = safe_distance
-        self.half_width = robot_half_width
-        self.col_angle, self.col_scale, self.floor = _camera_geometry()
+    version = "2"
+
+    def __init__(self, robot_radius: float = 0.22, margin: float = 0.12, memory_steps: int = 30,
+                 horizon_s: float = 1.2):
+        self.clearance = robot_radius + margin
+        self.memory_steps = memory_steps
+        self.horizon = int(round(horizon_s / DT))
+        self.tan_cols, self.floor = _camera_geometry()
+        vs = np.array([0.0, 0.2, 0.4, 0.6, 0.8, 1.0]) * ACTION_HIGH[0]
+        ws = np.linspace(-ACTION_HIGH[1], ACTION_HIGH[1], 11)
+        self.cands = np.array([(v, w) for v in vs for w in ws], dtype=np.float64)
+        self.traj = self._rollouts()
         self.reset()
 
-    def reset(self, seed=None):
-        self._best_distance = math.inf
-        self._stuck_steps = 0
-        self._commit_side = 0.0
-        self._commit_steps = 0
-
-    def _free_range(self, depth: np.ndarray) -> np.ndarray:
-        """Per image column: distance (m) to the nearest obstacle that is not floor."""
-        d = depth[..., 0]
-        obstacle = d < (self.floor[:, None] - 0.15)
-        ranges = np.where(obstacle, d, np.inf).min(axis=0) * self.col_scale
-        ranges = np.minimum(ranges, 10.0)
-        # the robot is wider than one column: a direction is as free as its neighbourhood
-        out = ranges.copy()
-        for i in range(len(ranges)):
-            halfspan = math.atan2(self.half_width, max(ranges[i], 0.3))
-            near = np.abs(self.col_angle - self.col_angle[i]) <= halfspan
-            out[i] = ranges[near].min()
+    def _rollouts(self) -> np.ndarray:
+        """(K, T, 3) poses (x fwd, y left, yaw) of each candidate, every step for `horizon` steps."""
+        k = len(self.cands)
+        out = np.zeros((k, self.horizon, 3))
+        x = np.zeros(k)
+        y = np.zeros(k)
+        th = np.zeros(k)
+        for t in range(self.horizon):
+            v, w = self.cands[:, 0], self.cands[:, 1]
+            x = x + v * DT * np.cos(th + w * DT / 2)
+            y = y + v * DT * np.sin(th + w * DT / 2)
+            th = th + w * DT
+            out[:, t] = np.stack([x, y, th], 1)
         return out
 
+    def reset(self, seed=None):
+        self._pose = np.zeros(3)  # odometry: where the robot thinks it is in its episode frame
+        self._memory: list[np.ndarray] = []
+        self._best = math.inf
+        self._stuck = 0
+        self._follow_side = 0.0
+        self._follow_steps = 0
+
+    def _integrate(self, v: float, w: float) -> None:
+        x, y, th = self._pose
+        self._pose = np.array([x + v * DT * math.cos(th + w * DT / 2), y + v * DT * math.sin(th + w * DT / 2),
+                               th + w * DT])
+
+    def _obstacle_points(self, depth: np.ndarray) -> np.ndarray:
+        """The nearest obstacle point (x fwd, y left) of each depth column, in the robot frame."""
+        d = depth[..., 0]
+        hit = (d < self.floor[:, None] * 0.95) & (d < 6.0)  # nearer than the floor: an obstacle
+        z = np.where(hit, d, np.inf).min(axis=0)
+        keep = np.isfinite(z)
+        z = z[keep]
+        return np.stack([z + CAMERA_FORWARD, z * self.tan_cols[keep]], 1)
+
     def act(self, observation, privileged=None):
+        v_prev, w_prev = (float(x) for x in observation["prev_velocity"])
+        self._integrate(v_prev, w_prev)
+        x, y, th = self._pose
+        c, s = math.cos(th), math.sin(th)
+        local = self._obstacle_points(observation["depth"])
+        world = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
+        self._memory = (self._memory + [world])[-self.memory_steps:]
+        pts_w = np.concatenate(self._memory) if self._memory else np.zeros((0, 2))
+        if len(pts_w):  # one point per 5 cm cell is enough
+            pts_w = np.unique(np.round(pts_w / 0.05), axis=0) * 0.05
+        # memory back into the current robot frame
+        dx, dy = pts_w[:, 0] - x, pts_w[:, 1] - y
+        pts = np.stack([c * dx + s * dy, -s * dx + c * dy], 1)
+        pts = pts[(np.abs(pts[:, 0]) < 3.0) & (np.abs(pts[:, 1]) < 3.0)]
+
         dist, bearing = float(observation["target"][0]), float(observation["target"][1])
-        free = self._free_range(observation["depth"])
-        ahead = float(free[np.abs(self.col_angle).argsort()[:4]].min())
-
-        # progress memory: no new best distance for a while -> commit to one side for a while
-        if dist < self._best_distance - 0.2:
-            self._best_distance, self._stuck_steps = dist, 0
+        goal = np.array([dist * math.cos(bearing), dist * math.sin(bearing)])
+        if dist < self._best - 0.25:
+            self._best, self._stuck = dist, 0
         else:
-            self._stuck_steps += 1
-        if self._stuck_steps > 40 and self._commit_steps == 0:
-            self._commit_side = 1.0 if free[: len(free) // 2].mean() > free[len(free) // 2:].mean() else -1.0
-            self._commit_steps = 30
-            self._stuck_steps = 0
+            self._stuck += 1
+        if self._stuck > 30 and self._follow_steps == 0:
+            self._follow_side = 1.0 if bearing >= 0 else -1.0
+            self._follow_steps, self._stuck = 60, 0
 
-        half_fov = float(self.col_angle.max())
-        goal = float(np.clip(bearing, -half_fov, half_fov))
-        if self._commit_steps > 0:
-            self._commit_steps -= 1
-            goal = self._commit_side * half_fov
-        if abs(bearing) > half_fov and self._commit_steps == 0 and ahead < self.safe_distance * 2:
-            # the target is behind: turn towards it on the spot
-            return np.array([0.0, math.copysign(ACTION_HIGH[1], bearing)], np.float32)
-
-        ok = free >= min(self.safe_distance * 1.5, dist + 0.3)
-        if ok.any():
-            cand = np.where(ok)[0]
-            heading = float(self.col_angle[cand[np.argmin(np.abs(self.col_angle[cand] - goal))]])
-        else:  # boxed in: turn towards the more open side
-            side = 1.0 if free[: len(free) // 2].max() > free[len(free) // 2:].max() else -1.0
-            return np.array([0.0, side * ACTION_HIGH[1]], np.float32)
-        if abs(bearing) < half_fov and free[np.argmin(np.abs(self.col_angle - bearing))] > dist:
-            heading = bearing  # a clear line to the target
-        w = float(np.clip(2.0 * heading, -ACTION_HIGH[1], ACTION_HIGH[1]))
-        v = 0.0 if ahead < 0.45 else float(np.clip(0.6 * (ahead - 0.4), 0.0, ACTION_HIGH[0]))
-        v *= max(0.0, math.cos(heading)) ** 2
+        traj = self.traj  # (K, T, 3)
+        if len(pts):
+            d2 = ((traj[:, :, None, :2] - pts[None, None]) ** 2).sum(-1)  # (K, T, P)
+            min_d = np.sqrt(d2.min(axis=2))  # (K, T)
+            collide = (min_d < self.clearance).any(axis=1)
+            clear = min_d.min(axis=1)
+        else:
+            collide = np.zeros(len(traj), bool)
+            clear = np.full(len(traj), 3.0)
+        end = traj[:, -1]
+        progress = dist - np.hypot(goal[0] - end[:, 0], goal[1] - end[:, 1])
+        heading_err = np.abs((np.arctan2(goal[1] - end[:, 1], goal[0] - end[:, 0]) - end[:, 2] + np.pi)
+                             % (2 * np.pi) - np.pi)
+        score = 2.0 * progress - 0.3 * heading_err + 0.3 * np.minimum(clear, 1.0)
+        if self._follow_steps > 0:
+            self._follow_steps -= 1
+            score = score + 0.6 * self._follow_side * self.cands[:, 1] + 0.3 * self.cands[:, 0]
+        score[collide] = -np.inf
+        if not np.isfinite(score).any():  # boxed in: turn on the spot towards the target side
+            return np.array([0.0, math.copysign(ACTION_HIGH[1], bearing if self._follow_steps == 0
+                                                else self._follow_side)], np.float32)
+        v, w = self.cands[int(np.argmax(score))]
         return np.array([v, w], np.float32)
-
-
-assert RGB_SHAPE[0] // DEPTH_SHAPE[0] == RGB_SHAPE[1] // DEPTH_SHAPE[1]  # same aspect ratio

@@ -68,7 +68,23 @@ def cmd_render_episode(args) -> None:
     n = len(ep.episodes_for(args.task, args.split))
     if not 0 <= args.episode < n:
         raise CliError(f"--episode {args.episode} out of range; {args.task}/{args.split} has episodes 0..{n - 1}")
-    print(save_episode_strip(args.task, args.split, args.out, episode_index=args.episode, frames=args.frames))
+    print(save_episode_strip(args.task, args.split, args.out, episode_index=args.episode, frames=args.frames,
+                             policy=_oracle_policy()))
+
+
+def _oracle_policy():
+    """The privileged oracle as a `policy(obs, env)`: for pictures of a sensible drive."""
+    from factorynav.benchmark.agents import PrivilegedState, build_agent
+
+    oracle = build_agent("oracle")
+
+    def policy(obs, env):
+        base = env.unwrapped
+        ep = base.current_episodes[0]
+        state = PrivilegedState(tuple(base.robot_pose[0].tolist()), tuple(ep["target"]), base.occupancy, ep)
+        return oracle.act(obs, state)
+
+    return policy
 
 
 def cmd_draw(args) -> None:

@@ -101,6 +101,8 @@ def make_env(task_id: str, split: str = "train", max_episode_steps: int | None =
         if reserved in kwargs:
             raise ValueError(f"make_env makes one CPU env; {reserved!r} is not accepted here "
                              "(use make_vec_env, or gym.make for the batched ManiSkill env)")
+    # without CUDA say "cpu" up front: ManiSkill would try CUDA and warn about the fallback
+    kwargs.setdefault("render_backend", "gpu" if torch.cuda.is_available() else "cpu")
     env = gym.make(task_id, split=split, num_envs=1, sim_backend="physx_cpu", **kwargs)
     limit = TASKS[task_id].max_episode_steps if max_episode_steps is None else max_episode_steps
     return GymnasiumEnv(env, limit, make_kwargs=dict(split=split, **kwargs))

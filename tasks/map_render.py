@@ -93,8 +93,12 @@ def first_person_panel(obs: dict, max_range: float, scale: int = 4) -> np.ndarra
 
 
 def save_episode_strip(task_id: str, split: str, out: str | Path, episode_index: int = 0, frames: int = 8,
-                       seed: int = 0) -> Path:
-    """Roll the oracle-free scripted turn-and-go policy for a few steps and save an RGB-D strip."""
+                       seed: int = 0, policy=None, every: int = 5) -> Path:
+    """Save RGB | depth panels of one episode, one every `every` steps, as a vertical strip.
+
+    `policy(obs, env) -> action` drives the robot (the CLI passes the oracle); by default the
+    robot turns on the spot, which shows the scene around the start.
+    """
     import imageio.v3 as iio
 
     from factorynav.tasks import make_env
@@ -103,20 +107,18 @@ def save_episode_strip(task_id: str, split: str, out: str | Path, episode_index:
     env = make_env(task_id, split=split)
     try:
         obs, _ = env.reset(seed=seed, options={"episode_index": episode_index})
-        rows = []
-        for i in range(frames):
-            rows.append(first_person_panel(obs, DEPTH_RANGE_M))
-            dist, bearing = obs["target"]
-            # head towards the target; enough to show the scene change, not a navigation policy
-            for _ in range(3):
-                action = np.array([0.4 if abs(bearing) < 0.6 else 0.0, np.clip(2 * bearing, -1.5, 1.5)], np.float32)
+        rows = [first_person_panel(obs, DEPTH_RANGE_M)]
+        done = False
+        while len(rows) < frames and not done:
+            for _ in range(every):
+                action = policy(obs, env) if policy else np.array([0.0, 1.0], np.float32)
                 obs, _, term, trunc, _ = env.step(action)
-                bearing = obs["target"][1]
-                if term or trunc:
+                done = term or trunc
+                if done:
                     break
-            if term or trunc:
-                break
-        strip = np.concatenate([np.concatenate([r, np.full((6, r.shape[1], 3), 255, np.uint8)], 0) for r in rows], 0)
+            rows.append(first_person_panel(obs, DEPTH_RANGE_M))
+        gap = lambda r: np.full((6, r.shape[1], 3), 255, np.uint8)  # noqa: E731
+        strip = np.concatenate([x for r in rows for x in (r, gap(r))][:-1], 0)
     finally:
         env.close()
     out = Path(out)

@@ -139,3 +139,21 @@ def test_shipped_leaderboard_is_generated_from_the_shipped_results(tmp_path):
     assert (tmp_path / "LEADERBOARD.md").read_text() == (REPO / "leaderboard" / "LEADERBOARD.md").read_text()
     for f in (tmp_path / "tables").iterdir():
         assert f.read_text() == (REPO / "leaderboard" / "tables" / f.name).read_text(), f.name
+
+
+def test_leaderboard_cli_logs_the_same_tables_to_a_wandb_comparison_run(results_dir, tmp_path):
+    import subprocess
+    import sys
+
+    from factorynav.leaderboard.wandb_log import read_offline_run
+
+    out = subprocess.run([sys.executable, "-m", "factorynav.benchmark.cli", "leaderboard", "--results-dir",
+                          str(results_dir), "--out", str(tmp_path / "lb"), "--wandb-dir", str(tmp_path / "wb")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    (run_dir,) = (tmp_path / "wb" / "wandb").glob("offline-run-*")
+    logged = read_offline_run(run_dir)
+    success = next(t for name, t in logged["tables"].items() if name.startswith("success_rate_heldout"))
+    md_rows = (tmp_path / "lb" / "tables" / "success_rate_heldout.md").read_text().splitlines()[2:]
+    assert [" | ".join(r) for r in success["data"]] == [r.strip("| ") for r in md_rows]
+    assert success["columns"] == ["agent", "region 1", "region 2", "region 3", "region 4", "entire env"]

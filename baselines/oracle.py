@@ -36,28 +36,8 @@ class ClearancePlanner:
         self.graph = csr_matrix((graph.data * (1 + weight * shortfall), (graph.row, graph.col)), shape=graph.shape)
 
     def plan(self, start, goal):
-        occ = self.occ
-        src, dst = occ._flat(start), occ._flat(goal)
-        dist, pred = dijkstra(self.graph, directed=True, indices=src, return_predecessors=True)
-        if not np.isfinite(dist[dst]):
-            return None
-        w = occ.grid.shape[1]
-        cells, node = [], dst
-        while node != src and node >= 0:
-            cells.append(node)
-            node = pred[node]
-        cells.append(src)
-        cells.reverse()
-        pts = [tuple(float(v) for v in occ.grid.center_of(n // w, n % w)) for n in cells]
-        pts[0], pts[-1] = (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1]))
-        out, i = [pts[0]], 0
-        while i < len(pts) - 1:
-            j = i + 1
-            while j + 1 < len(pts) and occ.min_clearance_along(pts[i], pts[j + 1]) >= self.min_clearance:
-                j += 1
-            out.append(pts[j])
-            i = j
-        return out
+        _, pred = dijkstra(self.graph, directed=True, indices=self.occ._flat(start), return_predecessors=True)
+        return self.occ.path_from_tree(pred, start, goal, min_clearance=self.min_clearance)
 
 
 @lru_cache(maxsize=2)

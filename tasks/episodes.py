@@ -85,19 +85,7 @@ class _PathTree:
                                         return_predecessors=True)
 
     def path(self, target):
-        dst = self.occ._flat(target)
-        if not np.isfinite(self.dist[dst]):
-            return None
-        w = self.occ.grid.shape[1]
-        cells, node = [], dst
-        while node != self.src and node >= 0:
-            cells.append(node)
-            node = self.pred[node]
-        cells.append(self.src)
-        cells.reverse()
-        pts = [tuple(float(v) for v in self.occ.grid.center_of(n // w, n % w)) for n in cells]
-        pts[0], pts[-1] = tuple(map(float, self.start[:2])), tuple(map(float, target[:2]))
-        return self.occ._string_pull(pts)
+        return self.occ.path_from_tree(self.pred, self.start[:2], target[:2])
 
 
 def _regions_along(path, step: float = 0.25) -> list[int]:

@@ -311,20 +311,20 @@ class FactoryNavEnv(BaseEnv):
         return total
 
     def _after_control_step(self):
+        c_d = self.reward_config.c_d
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
             self.contact_impulse = self._impulse_sum
-        else:
-            self.contact_impulse = torch.tensor([self._impulse_sum], device=self.device)
-        pose = self.robot_pose
-        xy = pose[:, :2]
-        self._pose = pose
-        self.path_length = self.path_length + torch.linalg.norm(xy - self._prev_xy, dim=1)
+            xy, self.path_length, distance, self.collided, self.arrived = advance_episode(
+                torch, self.robot_pose, self._prev_xy, self.path_length, self.target_xy, self.contact_impulse, c_d)
+        else:  # one env: the same function on numpy views (see observation_from)
+            self.contact_impulse = torch.tensor([self._impulse_sum], dtype=torch.float32)
+            out = advance_episode(np, self.agent.robot._objs[0].qpos[None, :3], self._prev_xy.numpy(),
+                                  self.path_length.numpy(), self.target_xy.numpy(), self.contact_impulse.numpy(), c_d)
+            xy, self.path_length, distance, self.collided, self.arrived = (torch.from_numpy(np.ascontiguousarray(v))
+                                                                           for v in out)
         self._prev_xy = xy
-        self.prev_distance = self.distance
-        self.distance = torch.linalg.norm(self.target_xy - xy, dim=1)
-        self.collided = self.contact_impulse > 1e-6
-        self.arrived = (self.distance < self.reward_config.c_d) & ~self.collided
+        self.prev_distance, self.distance = self.distance, distance
 
     @property
     def robot_pose(self) -> torch.Tensor:
@@ -352,10 +352,13 @@ class FactoryNavEnv(BaseEnv):
         )
 
     def compute_dense_reward(self, obs, action: torch.Tensor, info: dict) -> torch.Tensor:
-        rc = self.reward_config
-        shaped = (rc.c_r * (self.prev_distance - self.distance) + rc.c_l * action[:, 0]
-                  + rc.c_a * action[:, 1] ** 2 + rc.c_t)
-        reward = torch.where(info["collision"], rc.r_c, torch.where(info["success"], rc.r_a, shaped))
+        if self.gpu_sim_enabled:
+            reward = eq2_reward(torch, self.reward_config, self.prev_distance, self.distance, action,
+                                self.collided, self.arrived)
+        else:
+            reward = torch.from_numpy(eq2_reward(np, self.reward_config, self.prev_distance.numpy(),
+                                                 self.distance.numpy(), action.numpy(), self.collided.numpy(),
+                                                 self.arrived.numpy()))
         self.last_reward = reward
         self.prev_velocity = action
         return reward
@@ -433,6 +436,23 @@ class FactoryNavEnv(BaseEnv):
     @property
     def current_episodes(self) -> list[dict]:
         return [self.episodes[i] for i in self.episode_index.tolist()]
+
+
+def advance_episode(xp, pose, prev_xy, path_length, target_xy, contact_impulse, c_d):
+    """One control step's bookkeeping, batched; `xp` is numpy or torch (see observation_from).
+
+    Returns the new (xy, path length, distance to target, collided, arrived)."""
+    xy = pose[:, :2]
+    path_length = path_length + xp.hypot(xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1])
+    distance = xp.hypot(target_xy[:, 0] - xy[:, 0], target_xy[:, 1] - xy[:, 1])
+    collided = contact_impulse > 1e-6
+    return xy, path_length, distance, collided, (distance < c_d) & ~collided
+
+
+def eq2_reward(xp, rc: RewardConfig, prev_distance, distance, action, collided, arrived):
+    """Eq. (2) of the paper, batched (collision first, then arrival, then the shaped reward)."""
+    shaped = (rc.c_r * (prev_distance - distance) + rc.c_l * action[:, 0] + rc.c_a * action[:, 1] ** 2 + rc.c_t)
+    return xp.where(collided, rc.r_c, xp.where(arrived, rc.r_a, shaped))
 
 
 def observation_from(xp, color, position, pose, target_xy, prev_velocity, last_reward) -> dict:

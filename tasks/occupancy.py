@@ -199,8 +199,16 @@ class OccupancyMap:
         """
         if not self.reachable(a, b):
             return None
+        _, pred = dijkstra(self._graph, directed=False, indices=self._flat(a), return_predecessors=True)
+        return self.path_from_tree(pred, a, b)
+
+    def path_from_tree(self, pred: np.ndarray, a, b, min_clearance: float | None = None):
+        """The waypoints a->b from Dijkstra predecessors rooted at a, string-pulled (None if unreachable).
+
+        With `min_clearance`, a shortcut is taken only where it keeps that clearance (consecutive
+        cells are always allowed); otherwise wherever the robot fits.
+        """
         src, dst = self._flat(a), self._flat(b)
-        _, pred = dijkstra(self._graph, directed=False, indices=src, return_predecessors=True)
         if pred[dst] < 0 and src != dst:
             return None
         cells, node = [], dst
@@ -212,14 +220,16 @@ class OccupancyMap:
         w = self.grid.shape[1]
         pts = [tuple(float(v) for v in self.grid.center_of(n // w, n % w)) for n in cells]
         pts[0], pts[-1] = (float(a[0]), float(a[1])), (float(b[0]), float(b[1]))
-        return self._string_pull(pts)
+        return self._string_pull(pts, min_clearance)
 
-    def _string_pull(self, pts):
+    def _string_pull(self, pts, min_clearance: float | None = None):
         """Greedy any-angle shortcutting: keep going straight while the segment stays free."""
+        ok = (self.line_of_sight if min_clearance is None
+              else lambda p, q: self.min_clearance_along(p, q) >= min_clearance)
         out, i = [pts[0]], 0
         while i < len(pts) - 1:
             j = i + 1
-            while j + 1 < len(pts) and self.line_of_sight(pts[i], pts[j + 1]):
+            while j + 1 < len(pts) and ok(pts[i], pts[j + 1]):
                 j += 1
             out.append(pts[j])
             i = j

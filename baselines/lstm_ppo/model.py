@@ -1,0 +1,104 @@
+"""The local region network of the paper's Fig. 1, sized for speed on a 2-core CPU.
+
+    RGB 3x48x64   -> conv 5x5/2 (16) -> conv 3x3/2 (32) -> conv 3x3/2 (32) -> fc 128
+    depth 1x24x32 -> conv 3x3/2 (16) -> conv 3x3/2 (32)                    -> fc 64
+    [128 | 64 | target (d/10, sin b, cos b) | V(t-1) scaled | R(t-1)/10] -> 2-layer LSTM(128)
+    -> Gaussian policy over (linear, angular) velocity (tanh-squashed mean, learned log-std)
+    -> value
+
+About 0.55 M parameters (`count_parameters`); the 2.2 M version in shared/facts.md bounded PPO at
+~200 samples/s on this machine, so this one is smaller on purpose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from factorynav.tasks.nav_env import DEPTH_RANGE_M
+from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
+
+VECTOR_DIM = 6
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    rgb_embed: int = 128
+    depth_embed: int = 64
+    lstm_hidden: int = 128
+    lstm_layers: int = 2
+    init_log_std: float = -0.5
+
+
+def preprocess(obs: dict, device=None) -> dict:
+    """Batched observation dict (numpy or torch, leading batch dims) -> float tensors for the net."""
+    t = {k: torch.as_tensor(v, device=device) for k, v in obs.items()}
+    rgb = t["rgb"].float().div(255.0).movedim(-1, -3)
+    depth = t["depth"].float().div(DEPTH_RANGE_M).movedim(-1, -3)
+    dist, bearing = t["target"][..., 0].float(), t["target"][..., 1].float()
+    high = torch.as_tensor(ACTION_HIGH, device=rgb.device)
+    vec = torch.cat([torch.stack([dist / 10.0, torch.sin(bearing), torch.cos(bearing)], -1),
+                     t["prev_velocity"].float() / high, (t["prev_reward"].float() / 10.0).clamp(-1.5, 1.5)], -1)
+    return {"rgb": rgb, "depth": depth, "vec": vec}
+
+
+class LocalRegionNet(nn.Module):
+    def __init__(self, cfg: NetConfig = NetConfig()):
+        super().__init__()
+        self.cfg = cfg
+        self.rgb = nn.Sequential(
+            nn.Conv2d(3, 16, 5, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=2), nn.ReLU(), nn.Flatten(), nn.Linear(32 * 4 * 6, cfg.rgb_embed), nn.ReLU())
+        self.depth = nn.Sequential(
+            nn.Conv2d(1, 16, 3, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(), nn.Flatten(),
+            nn.Linear(32 * 5 * 7, cfg.depth_embed), nn.ReLU())
+        self.lstm = nn.LSTM(cfg.rgb_embed + cfg.depth_embed + VECTOR_DIM, cfg.lstm_hidden, cfg.lstm_layers)
+        self.mean = nn.Linear(cfg.lstm_hidden, 2)
+        self.value = nn.Linear(cfg.lstm_hidden, 1)
+        self.log_std = nn.Parameter(torch.full((2,), cfg.init_log_std))
+        self.register_buffer("action_low", torch.as_tensor(ACTION_LOW))
+        self.register_buffer("action_high", torch.as_tensor(ACTION_HIGH))
+        nn.init.orthogonal_(self.mean.weight, 0.01)
+        nn.init.zeros_(self.mean.bias)
+        nn.init.orthogonal_(self.value.weight, 1.0)
+
+    def initial_state(self, batch: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+        shape = (self.cfg.lstm_layers, batch, self.cfg.lstm_hidden)
+        return torch.zeros(shape, device=device), torch.zeros(shape, device=device)
+
+    def embed(self, x: dict) -> torch.Tensor:
+        """(T, B, ...) inputs -> (T, B, E) embeddings."""
+        lead = x["vec"].shape[:-1]
+        rgb = self.rgb(x["rgb"].reshape(-1, *x["rgb"].shape[-3:]))
+        depth = self.depth(x["depth"].reshape(-1, *x["depth"].shape[-3:]))
+        return torch.cat([rgb, depth, x["vec"].reshape(-1, VECTOR_DIM)], -1).reshape(*lead, -1)
+
+    def unroll(self, x: dict, episode_start: torch.Tensor, state):
+        """Run T steps for B envs. `episode_start` (T, B) zeroes the state before that step.
+
+        Returns (features (T, B, H), final state)."""
+        emb = self.embed(x)
+        h, c = state
+        out = []
+        for t in range(emb.shape[0]):
+            keep = (~episode_start[t]).float().view(1, -1, 1)
+            h, c = h * keep, c * keep
+            y, (h, c) = self.lstm(emb[t:t + 1], (h, c))
+            out.append(y[0])
+        return torch.stack(out), (h, c)
+
+    def heads(self, feat: torch.Tensor):
+        span = (self.action_high - self.action_low) / 2
+        mean = self.action_low + span * (torch.tanh(self.mean(feat)) + 1)
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean)), self.value(feat).squeeze(-1)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return int(sum(p.numel() for p in model.parameters()))
+
+
+def as_numpy_action(a: torch.Tensor) -> np.ndarray:
+    return a.detach().cpu().numpy().astype(np.float32)

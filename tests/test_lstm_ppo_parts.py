@@ -1,0 +1,77 @@
+"""The local region network and the recurrent rollout utilities."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, count_parameters, preprocess
+from factorynav.baselines.lstm_ppo.rollout import chunk_starts, compute_gae, gather, gather_state, minibatches
+
+
+def _fake_obs(T, N, rng):
+    return {"rgb": rng.integers(0, 255, (T, N, 48, 64, 3), dtype=np.uint8),
+            "depth": rng.uniform(0.05, 10, (T, N, 24, 32, 1)).astype(np.float32),
+            "target": rng.uniform([0, -3], [20, 3], (T, N, 2)).astype(np.float32),
+            "prev_velocity": rng.uniform([0, -1.5], [1, 1.5], (T, N, 2)).astype(np.float32),
+            "prev_reward": rng.uniform(-1, 1, (T, N, 1)).astype(np.float32)}
+
+
+def test_network_shapes_and_size():
+    torch.manual_seed(0)
+    net = LocalRegionNet()
+    assert 300_000 < count_parameters(net) < 1_000_000
+    x = preprocess(_fake_obs(3, 2, np.random.default_rng(0)))
+    feat, (h, c) = net.unroll(x, torch.zeros(3, 2, dtype=torch.bool), net.initial_state(2))
+    dist, value = net.heads(feat)
+    assert feat.shape == (3, 2, 128) and value.shape == (3, 2) and h.shape == (2, 2, 128)
+    a = dist.mean
+    assert (a[..., 0] >= 0).all() and (a[..., 0] <= 1).all() and (a[..., 1].abs() <= 1.5).all()
+
+
+def test_chunks_carry_their_initial_state_and_reset_at_episode_starts():
+    """Re-running the net over shuffled chunks reproduces, step by step, what it computed while acting."""
+    torch.manual_seed(1)
+    rng = np.random.default_rng(1)
+    T, N, L = 12, 3, 4
+    net = LocalRegionNet()
+    x = preprocess(_fake_obs(T, N, rng))
+    starts = torch.zeros(T, N, dtype=torch.bool)
+    starts[5, 0] = starts[2, 1] = starts[8, 1] = starts[4, 2] = True  # episodes begin mid-chunk and at chunk edges
+    # acting: one step at a time, storing the state used at each step
+    state = net.initial_state(N)
+    stored_h, stored_c, acted = [], [], []
+    with torch.no_grad():
+        for t in range(T):
+            keep = (~starts[t]).float().view(1, -1, 1)
+            state = (state[0] * keep, state[1] * keep)
+            stored_h.append(state[0])
+            stored_c.append(state[1])
+            feat, state = net.unroll({k: v[t:t + 1] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool), state)
+            acted.append(feat[0])
+    acted = torch.stack(acted)
+    sh, sc = torch.stack(stored_h), torch.stack(stored_c)
+    chunks = chunk_starts(T, N, L)
+    seen = set()
+    for mb in minibatches(chunks, 3, np.random.default_rng(0)):
+        xb = {k: gather(v, mb, L) for k, v in x.items()}
+        with torch.no_grad():
+            feat, _ = net.unroll(xb, gather(starts, mb, L), gather_state(sh, sc, mb))
+        for j, (t0, n) in enumerate(mb):
+            torch.testing.assert_close(feat[:, j], acted[t0:t0 + L, n], rtol=1e-5, atol=1e-6)
+            seen.add((t0, n))
+    assert seen == set(chunks)
+    # and a chunk started from a zero state instead would differ where the true state was not zero
+    wrong, _ = net.unroll({k: gather(v, [(4, 0)], L) for k, v in x.items()}, gather(starts, [(4, 0)], L),
+                          net.initial_state(1))
+    assert not torch.allclose(wrong[:, 0], acted[4:8, 0])
+
+
+def test_gae_hand_computed():
+    r = torch.tensor([[1.0], [0.0], [2.0]])
+    v = torch.tensor([[0.5], [0.5], [0.5]])
+    d = torch.tensor([[False], [True], [False]])
+    adv, ret = compute_gae(r, v, d, last_value=torch.tensor([1.0]), gamma=0.9, lam=0.5)
+    # t=2: 2 + 0.9*1 - 0.5 = 2.4 ; t=1 (terminal): 0 - 0.5 = -0.5 ; t=0: 1 + 0.9*0.5 - 0.5 + 0.45*(-0.5) = 0.725
+    torch.testing.assert_close(adv[:, 0], torch.tensor([0.725, -0.5, 2.4]))
+    torch.testing.assert_close(ret, adv + v)

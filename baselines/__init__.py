@@ -1,3 +1,4 @@
 """factorynav.baselines: the agents that ship with FactoryNav (importing registers them)."""
 
 from factorynav.baselines import oracle, random_agent, reactive  # noqa: F401
+from factorynav.baselines.lstm_ppo import agent as lstm_ppo_agent  # noqa: F401

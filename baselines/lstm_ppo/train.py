@@ -1,0 +1,267 @@
+"""Recurrent PPO for the local region model, top to bottom in the spirit of CleanRL.
+
+    python -m factorynav.baselines.lstm_ppo.train --task FactoryNav-Region1-v0 --total-env-steps 600000
+
+Every `eval_every` updates the greedy policy is scored on the region's held-out targets with the
+benchmark's own `run_episode`; as in the paper, held-out success decides whether training goes on:
+it stops when that success has not improved for `patience` evaluations (or the step budget runs
+out), and `best.pt` is the model with the best held-out success. Training-target success of the
+last 100 training episodes is logged beside it. `last.pt` is written every `checkpoint_every`
+updates (atomically): a run killed with SIGKILL resumes from it with network, optimizer, counters
+and history restored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, preprocess
+from factorynav.baselines.lstm_ppo.rollout import (chunk_starts, compute_gae, gather, gather_state,
+                                                   minibatches)
+
+
+@dataclass
+class TrainConfig:
+    task: str = "FactoryNav-Region1-v0"
+    seed: int = 0
+    num_envs: int = 2
+    num_steps: int = 256  # rollout length per env and update
+    seq_len: int = 32
+    num_minibatches: int = 4
+    update_epochs: int = 4
+    total_env_steps: int = 600_000
+    lr: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_coef: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    reward_scale: float = 0.1
+    eval_every: int = 20  # updates
+    eval_episodes: int = 20
+    patience: int = 6  # evaluations without held-out improvement before stopping
+    checkpoint_every: int = 5
+    max_episode_steps: int | None = None
+    episodes_path: str | None = None
+    run_dir: str = "runs/lstm_ppo"
+    wandb_mode: str = "offline"
+    net: NetConfig = field(default_factory=NetConfig)
+
+
+def _save(path: Path, payload: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)  # a kill mid-save leaves the previous checkpoint intact
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:
+        raise ValueError(f"{path} is not a readable FactoryNav LSTM-PPO checkpoint: {e}") from None
+    missing = {"model", "config", "update"} - set(ck) if isinstance(ck, dict) else {"model"}
+    if missing:
+        raise ValueError(f"{path} is not a FactoryNav LSTM-PPO checkpoint (missing {sorted(missing)})")
+    return ck
+
+
+def evaluate_heldout(net: LocalRegionNet, env, episodes: int, seed: int) -> float:
+    """Greedy success rate on the first `episodes` held-out episodes (the benchmark protocol)."""
+    from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
+    from factorynav.benchmark.evaluate import run_episode
+
+    agent = LSTMPPOAgent.from_network(net)
+    return float(np.mean([run_episode(env, agent, i, seed)["success"] for i in range(episodes)]))
+
+
+def train(cfg: TrainConfig) -> dict:
+    from factorynav.tasks import make_env, make_vec_env
+
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    net = LocalRegionNet(cfg.net)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
+    state = dict(update=0, global_step=0, best_heldout=-1.0, evals_since_best=0, history=[], wall_s=0.0)
+    last = run_dir / "last.pt"
+    if last.exists():
+        ck = load_checkpoint(last)
+        if ck["config"]["task"] != cfg.task:
+            raise ValueError(f"{last} belongs to a run on {ck['config']['task']}, not {cfg.task}")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        state.update(ck["state"])
+        rng = np.random.default_rng([cfg.seed, state["update"]])
+        print(f"resumed from {last}: update {state['update']}, {state['global_step']} env steps", flush=True)
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
+
+    env_kw = dict(max_episode_steps=cfg.max_episode_steps)
+    if cfg.episodes_path:
+        env_kw["episodes_path"] = cfg.episodes_path
+    envs = make_vec_env(cfg.task, cfg.num_envs, split="train", **env_kw)
+    eval_env = make_env(cfg.task, split="heldout", **env_kw)
+    wb = _wandb(cfg, run_dir)
+    N, T = cfg.num_envs, cfg.num_steps
+    chunks = chunk_starts(T, N, cfg.seq_len)
+    recent = deque(maxlen=100)
+    log_file = open(run_dir / "log.jsonl", "a")
+    try:
+        obs, _ = envs.reset(seed=cfg.seed + 1000 * state["update"])
+        lstm = net.initial_state(N)
+        start_next = torch.ones(N, dtype=torch.bool)
+        prev_done = np.zeros(N, bool)  # NEXT_STEP autoreset: this step only resets those envs
+        ep_return = np.zeros(N)
+        while state["global_step"] < cfg.total_env_steps:
+            t_update = time.perf_counter()
+            buf = {k: [] for k in ("obs", "start", "h", "c", "action", "logprob", "value", "reward", "done", "valid")}
+            t_env = 0.0
+            for _t in range(T):
+                x = preprocess(obs)
+                starts = start_next
+                keep = (~starts).float().view(1, -1, 1)
+                lstm = (lstm[0] * keep, lstm[1] * keep)
+                buf["h"].append(lstm[0])
+                buf["c"].append(lstm[1])
+                with torch.no_grad():
+                    feat, lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool), lstm)
+                    dist, value = net.heads(feat[0])
+                    action = dist.sample()
+                t0 = time.perf_counter()
+                obs, reward, term, trunc, info = envs.step(action.numpy())
+                t_env += time.perf_counter() - t0
+                done = np.logical_or(term, trunc)
+                valid = ~prev_done
+                for k, v in (("obs", x), ("start", starts), ("action", action),
+                             ("logprob", dist.log_prob(action).sum(-1)), ("value", value),
+                             ("reward", torch.as_tensor(reward * cfg.reward_scale * valid, dtype=torch.float32)),
+                             ("done", torch.as_tensor(done)), ("valid", torch.as_tensor(valid))):
+                    buf[k].append(v)
+                ep_return += reward * valid
+                for n in np.nonzero(done & valid)[0]:
+                    recent.append(bool(info["success"][n]))
+                    state["history"].append(dict(step=state["global_step"], success=bool(info["success"][n]),
+                                                 ret=float(ep_return[n])))
+                    ep_return[n] = 0.0
+                start_next = torch.as_tensor(prev_done)  # the reset step just returned a first observation
+                prev_done = done & valid
+                state["global_step"] += int(valid.sum())
+            with torch.no_grad():
+                x = preprocess(obs)
+                keep = (~start_next).float().view(1, -1, 1)
+                feat, _ = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool),
+                                     (lstm[0] * keep, lstm[1] * keep))
+                _, last_value = net.heads(feat[0])
+            obs_b = {k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]}
+            starts_b, values, rewards = torch.stack(buf["start"]), torch.stack(buf["value"]), torch.stack(buf["reward"])
+            dones, valid_b = torch.stack(buf["done"]), torch.stack(buf["valid"]).float()
+            actions, old_logp = torch.stack(buf["action"]), torch.stack(buf["logprob"])
+            hs, cs = torch.stack(buf["h"]), torch.stack(buf["c"])
+            adv, ret = compute_gae(rewards, values, dones, last_value * (~start_next).float(), cfg.gamma, cfg.gae_lambda)
+
+            t_learn = time.perf_counter()
+            stats = []
+            for _epoch in range(cfg.update_epochs):
+                for mb in minibatches(chunks, cfg.num_minibatches, rng):
+                    L = cfg.seq_len
+                    feat, _ = net.unroll({k: gather(v, mb, L) for k, v in obs_b.items()}, gather(starts_b, mb, L),
+                                         gather_state(hs, cs, mb))
+                    dist, value = net.heads(feat)
+                    logp = dist.log_prob(gather(actions, mb, L)).sum(-1)
+                    m = gather(valid_b, mb, L)
+                    a = gather(adv, mb, L)
+                    a_valid = a[m > 0]
+                    if a_valid.numel() > 1:  # normalise over the real (non-reset) steps only
+                        a = (a - a_valid.mean()) / (a_valid.std() + 1e-8)
+                    ratio = (logp - gather(old_logp, mb, L)).exp()
+                    pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef))
+                    v_loss = 0.5 * (value - gather(ret, mb, L)) ** 2
+                    ent = dist.entropy().sum(-1)
+                    denom = m.sum().clamp(min=1)
+                    loss = ((pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent) * m).sum() / denom
+                    opt.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+                    opt.step()
+                    stats.append([float((pg * m).sum() / denom), float((v_loss * m).sum() / denom),
+                                  float((ent * m).sum() / denom)])
+            state["update"] += 1
+            dt = time.perf_counter() - t_update
+            state["wall_s"] += dt
+            pg_l, v_l, ent_v = np.mean(stats, 0)
+            row = dict(update=state["update"], env_steps=state["global_step"], train_success_last100=
+                       (float(np.mean(recent)) if recent else None), policy_loss=pg_l, value_loss=v_l, entropy=ent_v,
+                       env_steps_per_s=T * N / dt, env_time_s=t_env, update_time_s=time.perf_counter() - t_learn,
+                       wall_s=state["wall_s"])
+            if state["update"] % cfg.eval_every == 0:
+                sr = evaluate_heldout(net, eval_env, cfg.eval_episodes, cfg.seed)
+                row["heldout_success"] = sr
+                if sr > state["best_heldout"]:
+                    state["best_heldout"], state["evals_since_best"] = sr, 0
+                    _save(run_dir / "best.pt", _payload(net, opt, cfg, state))
+                else:
+                    state["evals_since_best"] += 1
+            log_file.write(json.dumps(row) + "\n")
+            log_file.flush()
+            if wb:
+                wb.log({k: v for k, v in row.items() if v is not None}, step=state["global_step"])
+            print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+            if state["update"] % cfg.checkpoint_every == 0:
+                _save(last, _payload(net, opt, cfg, state))
+            if state["evals_since_best"] >= cfg.patience:
+                print(f"held-out success has not improved for {cfg.patience} evaluations: stopping", flush=True)
+                break
+        _save(last, _payload(net, opt, cfg, state))
+    finally:
+        log_file.close()
+        envs.close()
+        eval_env.close()
+        if wb:
+            wb.finish()
+    return state
+
+
+def _payload(net, opt, cfg, state) -> dict:
+    return dict(model=net.state_dict(), optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
+                update=state["update"], state=dict(state))
+
+
+def _wandb(cfg: TrainConfig, run_dir: Path):
+    if cfg.wandb_mode == "disabled":
+        return None
+    os.environ.setdefault("WANDB_SILENT", "true")
+    import wandb
+
+    return wandb.init(project="factorynav", mode=cfg.wandb_mode, dir=str(run_dir), job_type="train",
+                      name=f"lstm_ppo-{cfg.task}-seed{cfg.seed}", config=dataclasses.asdict(cfg),
+                      reinit="create_new")
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "net":
+            continue
+        default = f.default
+        kind = type(default) if default is not None else (int if f.name == "max_episode_steps" else str)
+        p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default)
+    args = p.parse_args(argv)
+    train(TrainConfig(**vars(args)))
+
+
+if __name__ == "__main__":
+    main()

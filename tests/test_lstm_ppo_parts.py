@@ -75,3 +75,57 @@ def test_gae_hand_computed():
     # t=2: 2 + 0.9*1 - 0.5 = 2.4 ; t=1 (terminal): 0 - 0.5 = -0.5 ; t=0: 1 + 0.9*0.5 - 0.5 + 0.45*(-0.5) = 0.725
     torch.testing.assert_close(adv[:, 0], torch.tensor([0.725, -0.5, 2.4]))
     torch.testing.assert_close(ret, adv + v)
+
+
+def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from factorynav.baselines.lstm_ppo.train import TrainConfig, load_checkpoint, train
+
+    run_dir = tmp_path / "run"
+    args = dict(task="FactoryNav-Region2-v0", num_envs=2, num_steps=16, seq_len=8, num_minibatches=2, update_epochs=2,
+                eval_every=2, eval_episodes=1, checkpoint_every=1, max_episode_steps=40, wandb_mode="disabled")
+    cmd = [sys.executable, "-m", "factorynav.baselines.lstm_ppo.train", "--run-dir", str(run_dir),
+           "--total-env-steps", "100000"] + [f"--{k.replace('_', '-')}={v}" for k, v in args.items()]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline:
+            log = run_dir / "log.jsonl"
+            if log.exists() and log.read_text().count("\n") >= 3 and (run_dir / "last.pt").exists():
+                break
+            time.sleep(0.5)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    ck = load_checkpoint(run_dir / "last.pt")
+    done = ck["update"]
+    assert done >= 2
+    adam_steps = {int(s["step"]) for s in ck["optimizer"]["state"].values()}
+    assert adam_steps == {done * 2 * 2}  # updates x epochs x minibatches: the optimizer was saved too
+    state = train(TrainConfig(run_dir=str(run_dir), total_env_steps=ck["state"]["global_step"] + 60, **args))
+    assert state["update"] > done and state["global_step"] >= ck["state"]["global_step"] + 60
+    updates = [json.loads(x)["update"] for x in (run_dir / "log.jsonl").read_text().splitlines()]
+    resumed = updates[updates.index(done + 1, len(updates) - (state["update"] - done)):]
+    assert resumed == list(range(done + 1, state["update"] + 1))
+    assert (run_dir / "best.pt").exists()
+
+
+def test_lstm_ppo_agent_needs_a_valid_checkpoint(tmp_path):
+    import pytest
+
+    from factorynav.benchmark.agents import build_agent
+
+    with pytest.raises(ValueError, match="needs checkpoint=PATH"):
+        build_agent("lstm_ppo")
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable FactoryNav LSTM-PPO checkpoint"):
+        build_agent("lstm_ppo", checkpoint=str(bad))
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        build_agent("lstm_ppo", checkpoint=str(tmp_path / "missing.pt"))

@@ -118,7 +118,7 @@ def train(cfg: TrainConfig) -> dict:
     wb = _wandb(cfg, run_dir)
     N, T = cfg.num_envs, cfg.num_steps
     chunks = chunk_starts(T, N, cfg.seq_len)
-    recent = deque(maxlen=100)
+    recent = deque((h["success"] for h in state["history"][-100:]), maxlen=100)
     log_file = open(run_dir / "log.jsonl", "a")
     try:
         obs, _ = envs.reset(seed=cfg.seed + 1000 * state["update"])
@@ -197,8 +197,9 @@ def train(cfg: TrainConfig) -> dict:
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
                     opt.step()
-                    stats.append([float((pg * m).sum() / denom), float((v_loss * m).sum() / denom),
-                                  float((ent * m).sum() / denom)])
+                    with torch.no_grad():
+                        stats.append([float((pg * m).sum() / denom), float((v_loss * m).sum() / denom),
+                                      float((ent * m).sum() / denom)])
             state["update"] += 1
             dt = time.perf_counter() - t_update
             state["wall_s"] += dt

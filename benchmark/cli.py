@@ -74,17 +74,11 @@ def cmd_render_episode(args) -> None:
 
 def _oracle_policy():
     """The privileged oracle as a `policy(obs, env)`: for pictures of a sensible drive."""
-    from factorynav.benchmark.agents import PrivilegedState, build_agent
+    from factorynav.benchmark.agents import build_agent
+    from factorynav.benchmark.evaluate import privileged_state
 
     oracle = build_agent("oracle")
-
-    def policy(obs, env):
-        base = env.unwrapped
-        ep = base.current_episodes[0]
-        state = PrivilegedState(tuple(base.robot_pose[0].tolist()), tuple(ep["target"]), base.occupancy, ep)
-        return oracle.act(obs, state)
-
-    return policy
+    return lambda obs, env: oracle.act(obs, privileged_state(env.unwrapped))
 
 
 def cmd_draw(args) -> None:

@@ -64,6 +64,13 @@ def _check_action(action) -> np.ndarray:
     return a
 
 
+def privileged_state(base_env) -> PrivilegedState:
+    """What a privileged agent may see of a one-env FactoryNav env right now."""
+    episode = base_env.current_episodes[0]
+    return PrivilegedState(pose=tuple(base_env.robot_pose[0].tolist()), target=tuple(episode["target"]),
+                           occupancy=base_env.occupancy, episode=episode)
+
+
 def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict:
     """Run one episode; never raises for the agent's faults (they become the record's `error`)."""
     base = env.unwrapped
@@ -81,13 +88,8 @@ def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict
     if recorder is not None:
         recorder.start(obs, info, episode)
     while error is None:
-        priv = None
-        if agent.privileged:
-            pose = base.robot_pose[0].tolist()
-            priv = PrivilegedState(pose=tuple(pose), target=tuple(episode["target"]),
-                                   occupancy=base.occupancy, episode=episode)
         try:
-            action = _check_action(agent.act(obs, priv))
+            action = _check_action(agent.act(obs, privileged_state(base) if agent.privileged else None))
         except Exception as e:
             error = (f"{type(e).__name__}: {e}" if isinstance(e, ValueError) and "malformed action" in str(e)
                      else f"agent.act raised {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")

@@ -33,6 +33,10 @@ class Cell:
     successes: int
 
 
+def agent_label(header: dict) -> str:
+    return header["agent"]["name"] + (" †" if header["agent"]["privileged"] else "")
+
+
 def collect(results_files, require_complete: bool = True) -> tuple[dict, list[dict], list[str]]:
     """{(agent, split, task): records}, the headers used, and the files rejected (with reasons)."""
     runs, headers, rejected = {}, [], []
@@ -43,7 +47,7 @@ def collect(results_files, require_complete: bool = True) -> tuple[dict, list[di
             rejected.append(str(e))
             continue
         h = run.header
-        label = h["agent"]["name"] + (" †" if h["agent"]["privileged"] else "")
+        label = agent_label(h)
         key = (label, h["split"], h["task"])
         if key in runs:
             rejected.append(f"{path}: a second results file for {label} on {h['task']}/{h['split']}; kept the first")
@@ -161,7 +165,7 @@ def build(results_files, out_dir: str | Path) -> dict:
              "## Runs", "", "| agent | version | task | split | episodes | checkpoint | code revision | date |",
              "|---|---|---|---|---:|---|---|---|"]
     for h in headers:
-        n = len(runs[(h["agent"]["name"] + (" †" if h["agent"]["privileged"] else ""), h["split"], h["task"])])
+        n = len(runs[(agent_label(h), h["split"], h["task"])])
         page.append(f"| {h['agent']['name']} | {h['agent']['version']} | {h['task']} | {h['split']} | {n} | "
                     f"{(h['agent']['checkpoint_hash'] or '—')[:12]} | {h['code_revision'][:12]} | {h['date'][:10]} |")
     if rejected:

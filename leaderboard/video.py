@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factorynav.tasks import props as prop_lib
-from factorynav.tasks.map_render import depth_to_rgb
+from factorynav.tasks.map_render import depth_to_rgb, map_image
 from factorynav.tasks.nav_env import DEPTH_RANGE_M
 
 MAP_PX_PER_M = 8
@@ -17,12 +16,7 @@ MAP_PX_PER_M = 8
 @lru_cache(maxsize=2)
 def _base_map(occupancy) -> np.ndarray:
     """(H, W, 3) uint8 top-down map, row 0 at the top (north), at MAP_PX_PER_M."""
-    img = np.ones((*occupancy.grid.shape, 3))
-    for r in occupancy.plan.regions:
-        img[occupancy.region_ids == r.index] = prop_lib.FLOOR_COLORS[r.theme][:3]
-    img = 0.45 + 0.55 * img
-    img[occupancy.blocked] = (0.25, 0.25, 0.27)
-    img = (img * 255).astype(np.uint8)[::-1]  # y up
+    img = (map_image(occupancy) * 255).astype(np.uint8)[::-1]  # y up
     scale = MAP_PX_PER_M * occupancy.grid.resolution
     h, w = img.shape[:2]
     rows = (np.arange(int(h * scale)) / scale).astype(int)

@@ -20,6 +20,16 @@ TRAIN_STYLE = dict(marker="s", s=30, facecolor="#1fd61f", edgecolor="black", lin
 HELDOUT_STYLE = dict(marker="s", s=30, facecolor="#f5d90a", edgecolor="black", linewidths=0.5, zorder=6)
 
 
+def map_image(occupancy) -> np.ndarray:
+    """(H, W, 3) floats in [0, 1]: pale region floors, dark obstacles; row 0 is the grid's y origin."""
+    img = np.ones((*occupancy.grid.shape, 3))
+    for r in occupancy.plan.regions:
+        img[occupancy.region_ids == r.index] = prop_lib.FLOOR_COLORS[r.theme][:3]
+    img = 0.45 + 0.55 * img  # pale floors so the markers stand out
+    img[occupancy.blocked] = (0.25, 0.25, 0.27)
+    return img
+
+
 def draw_map(ax=None, plan_seed: int = 0, episodes_path=episode_data.DEFAULT_EPISODES_PATH,
              show_targets: bool = True, title: str | None = "FactoryNav: the factory (cf. paper Fig. 4)"):
     """Draw the factory top-down on a matplotlib axis and return the axis."""
@@ -27,11 +37,7 @@ def draw_map(ax=None, plan_seed: int = 0, episodes_path=episode_data.DEFAULT_EPI
     plan = occ.plan
     if ax is None:
         _, ax = plt.subplots(figsize=(9, 9))
-    img = np.ones((*occ.grid.shape, 3))
-    for r in plan.regions:
-        img[occ.region_ids == r.index] = prop_lib.FLOOR_COLORS[r.theme][:3]
-    img = 0.45 + 0.55 * img  # pale floors so the markers stand out
-    img[occ.blocked] = (0.25, 0.25, 0.27)
+    img = map_image(occ)
     x0, y0 = occ.grid.origin
     h, w = occ.grid.shape
     ext = (x0, x0 + w * occ.grid.resolution, y0, y0 + h * occ.grid.resolution)

@@ -74,7 +74,7 @@ class RewardConfig:
         for k, v in overrides.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"reward coefficient {k!r} must be a finite number, got {v!r}")
-        cfg = cls(**{k: float(v) for k, v in overrides.items()}, **{k: getattr(cls, k) for k in names if k not in overrides})
+        cfg = cls(**{k: float(v) for k, v in overrides.items()})
         if cfg.c_d <= 0:
             raise ValueError(f"c_d (the arrival radius) must be positive, got {cfg.c_d}")
         return cfg
@@ -145,6 +145,8 @@ class FactoryNavEnv(BaseEnv):
 
     def _load_scene(self, options: dict):
         self.factory = build_factory(self.scene, self.plan)
+        if not self.gpu_sim_enabled:
+            self._base_entity = self.agent.base_link._bodies[0].entity
         builder = self.scene.create_actor_builder()
         h = TARGET_CUBE_SIZE / 2
         builder.add_box_visual(half_size=[h, h, h],
@@ -166,7 +168,6 @@ class FactoryNavEnv(BaseEnv):
         self.target_xy, self.prev_velocity = z(2), z(2)
         self.prev_distance, self.distance, self.path_length = z(), z(), z()
         self.last_reward, self.contact_impulse = z(), z()
-        self._prev_xy = z(2)
         self.collided, self.arrived = z(dt=torch.bool), z(dt=torch.bool)
         self._prev_xy = z(2)
 
@@ -291,8 +292,6 @@ class FactoryNavEnv(BaseEnv):
 
     def _before_control_step(self):
         self._impulse_sum = 0.0
-        if not self.gpu_sim_enabled:
-            self._base_entity = self.agent.base_link._bodies[0].entity
 
     def _after_simulation_step(self):
         # contacts reflect only the last physics sub-step, so sum them over the control step
@@ -301,7 +300,7 @@ class FactoryNavEnv(BaseEnv):
     def _base_contact_impulse(self):
         if self.gpu_sim_enabled:
             return torch.linalg.norm(self.agent.base_link.get_net_contact_impulses(), dim=-1)
-        base = self._base_entity
+        base = self._base_entity  # set in _load_scene: the entity is fixed for the scene's life
         total = 0.0
         for c in self.scene.px.get_contacts():
             if c.bodies[0].entity is base or c.bodies[1].entity is base:

@@ -75,7 +75,7 @@ def _sample_points(rng, occ: OccupancyMap, region: fp.RegionSpec, n: int, cleara
     return pts
 
 
-class _PathTree:
+class PathTree:
     """Shortest paths from one start to many targets, from one Dijkstra run."""
 
     def __init__(self, occ: OccupancyMap, start):
@@ -144,7 +144,7 @@ def generate(cfg: GenerationConfig = GenerationConfig()) -> dict:
             "heldout": [(*cands[i], f"R{region.index}-H{k:02d}") for k, i in enumerate(order[half:])],
         }
         for st in starts[region.index]:
-            trees[st] = _PathTree(occ, st)
+            trees[st] = PathTree(occ, st)
 
     tasks: dict[str, dict[str, list]] = {}
     for region in plan.regions:
@@ -229,6 +229,26 @@ def generate(cfg: GenerationConfig = GenerationConfig()) -> dict:
     }
     payload["content_hash"] = canonical_hash(payload)
     return payload
+
+
+def derive(base: dict, tasks: dict[str, dict[str, list]], purpose: str) -> dict:
+    """A new episodes file on the same world as `base` with other episodes (training curricula,
+    test variants). It names its parent and purpose and carries its own content hash, so results
+    scored on it can never pass for results on the shipped episodes."""
+    payload = {k: v for k, v in base.items() if k not in ("tasks", "episode_stats", "content_hash")}
+    payload.update(tasks=tasks, derived_from=base["content_hash"], purpose=purpose)
+    payload["content_hash"] = canonical_hash(payload)
+    return payload
+
+
+def path_episode(ep_id: str, start, target, occ: OccupancyMap, tree: "PathTree | None" = None) -> dict | None:
+    """An episode record from a start pose (x, y, yaw) and a target (x, y, target_id), with its
+    geodesic path; None when the target cannot be reached from the start."""
+    start = tuple(float(v) for v in start)
+    path = (tree or PathTree(occ, start)).path(target)
+    if path is None:
+        return None
+    return _episode_record(ep_id, start, target, path, occ)
 
 
 def write(payload: dict, path: Path = DEFAULT_EPISODES_PATH) -> Path:

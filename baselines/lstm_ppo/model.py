@@ -82,13 +82,16 @@ class LocalRegionNet(nn.Module):
         Returns (features (T, B, H), final state)."""
         emb = self.embed(x)
         h, c = state
+        # One cuDNN-style LSTM call per stretch without a reset, instead of one call per step: the
+        # state is zeroed only at the time steps where some env starts a new episode.
+        reset_times = torch.nonzero(episode_start.any(dim=1)).flatten().tolist()
+        bounds = sorted(set([0, *reset_times, emb.shape[0]]))
         out = []
-        for t in range(emb.shape[0]):
-            keep = (~episode_start[t]).float().view(1, -1, 1)
-            h, c = h * keep, c * keep
-            y, (h, c) = self.lstm(emb[t:t + 1], (h, c))
-            out.append(y[0])
-        return torch.stack(out), (h, c)
+        for t0, t1 in zip(bounds[:-1], bounds[1:]):
+            keep = (~episode_start[t0]).float().view(1, -1, 1)
+            y, (h, c) = self.lstm(emb[t0:t1], (h * keep, c * keep))
+            out.append(y)
+        return torch.cat(out), (h, c)
 
     def heads(self, feat: torch.Tensor):
         span = (self.action_high - self.action_low) / 2

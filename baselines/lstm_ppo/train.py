@@ -48,12 +48,14 @@ class TrainConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     reward_scale: float = 0.1
-    eval_every: int = 20  # updates
+    eval_every: int = 60  # updates (~30 k env steps)
     eval_episodes: int = 20
     patience: int = 6  # evaluations without held-out improvement before stopping
     checkpoint_every: int = 5
     max_episode_steps: int | None = None
-    episodes_path: str | None = None
+    episodes_path: str | None = None  # default: the region's channel curriculum (curriculum.py), held-out unchanged
+    channel_curriculum: bool = True
+    init_from: str | None = None  # start from another run's weights (e.g. region 1's best.pt); not its optimizer
     run_dir: str = "runs/lstm_ppo"
     wandb_mode: str = "offline"
     net: NetConfig = field(default_factory=NetConfig)
@@ -108,15 +110,25 @@ def train(cfg: TrainConfig) -> dict:
         state.update(ck["state"])
         rng = np.random.default_rng([cfg.seed, state["update"]])
         print(f"resumed from {last}: update {state['update']}, {state['global_step']} env steps", flush=True)
-    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
+    elif cfg.init_from:
+        init = load_checkpoint(cfg.init_from)
+        if init["config"]["net"] != dataclasses.asdict(cfg.net):
+            raise ValueError(f"--init-from {cfg.init_from} has network {init['config']['net']}, "
+                             f"this run {dataclasses.asdict(cfg.net)}")
+        net.load_state_dict(init["model"])
+        print(f"initialised from {cfg.init_from} ({init['config']['task']}, {init['state']['global_step']} env steps)",
+              flush=True)
+    from factorynav.leaderboard.results import code_revision
 
-    env_kw = dict(max_episode_steps=cfg.max_episode_steps)
-    if cfg.episodes_path:
-        env_kw["episodes_path"] = cfg.episodes_path
+    (run_dir / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), code_revision=code_revision()),
+                                                    indent=1))
+
+    env_kw = dict(max_episode_steps=cfg.max_episode_steps, episodes_path=_training_episodes(cfg, run_dir))
     envs = make_vec_env(cfg.task, cfg.num_envs, split="train", **env_kw)
     eval_env = make_env(cfg.task, split="heldout", **env_kw)
     wb = _wandb(cfg, run_dir)
     N, T = cfg.num_envs, cfg.num_steps
+    learn_threads = max(1, min(cfg.num_envs, os.cpu_count() or 1))
     chunks = chunk_starts(T, N, cfg.seq_len)
     recent = deque((h["success"] for h in state["history"][-100:]), maxlen=100)
     log_file = open(run_dir / "log.jsonl", "a")
@@ -130,6 +142,7 @@ def train(cfg: TrainConfig) -> dict:
             t_update = time.perf_counter()
             buf = {k: [] for k in ("obs", "start", "h", "c", "action", "logprob", "value", "reward", "done", "valid")}
             t_env = 0.0
+            torch.set_num_threads(1)  # the other core is stepping the worker env meanwhile
             for _t in range(T):
                 x = preprocess(obs)
                 starts = start_next
@@ -174,6 +187,7 @@ def train(cfg: TrainConfig) -> dict:
             adv, ret = compute_gae(rewards, values, dones, last_value * (~start_next).float(), cfg.gamma, cfg.gae_lambda)
 
             t_learn = time.perf_counter()
+            torch.set_num_threads(learn_threads)  # the workers wait during the update
             stats = []
             for _epoch in range(cfg.update_epochs):
                 for mb in minibatches(chunks, cfg.num_minibatches, rng):
@@ -236,6 +250,22 @@ def train(cfg: TrainConfig) -> dict:
     return state
 
 
+def _training_episodes(cfg: TrainConfig, run_dir: Path) -> str | None:
+    if cfg.episodes_path or not cfg.channel_curriculum:
+        return cfg.episodes_path
+    from factorynav.tasks.registration import TASKS
+
+    region = TASKS[cfg.task].region if cfg.task in TASKS else None
+    if region is None:
+        return None  # the full map: its own training episodes already cross the channels
+    from factorynav.baselines.lstm_ppo import curriculum
+
+    path = run_dir / "training_episodes.json"
+    if not path.exists():
+        curriculum.write(curriculum.region_curriculum(region), path)
+    return str(path)
+
+
 def _payload(net, opt, cfg, state) -> dict:
     return dict(model=net.state_dict(), optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
                 update=state["update"], state=dict(state))
@@ -252,14 +282,23 @@ def _wandb(cfg: TrainConfig, run_dir: Path):
                       reinit="create_new")
 
 
+def _flag(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    hints = {"max_episode_steps": int}
     for f in dataclasses.fields(TrainConfig):
         if f.name == "net":
             continue
         default = f.default
-        kind = type(default) if default is not None else (int if f.name == "max_episode_steps" else str)
-        p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default)
+        kind = hints.get(f.name) or (str if default is None else _flag if isinstance(default, bool) else type(default))
+        p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
     args = p.parse_args(argv)
     train(TrainConfig(**vars(args)))
 

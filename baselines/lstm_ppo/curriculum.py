@@ -1,0 +1,116 @@
+"""Training episodes for the local region models (derived episode files; the benchmark's are untouched).
+
+A region model of the distributed agent must do two jobs the benchmark's region tasks never ask
+for: drive from wherever it is to a channel of its region (a sub-goal just past the doorway), and
+start where the previous model handed over (just inside a doorway, facing into the region). So its
+training episodes are the region's training targets *plus* those channel jobs:
+
+* starts: the region's 10 start poses, and 3 entry poses per channel (1 m inside, yaw ±0.4 rad);
+* targets: the region's 40 training targets, and per channel a sub-goal 1 m past the doorway;
+* every reachable (start, target) pair; the channel episodes are repeated so that they are about
+  a quarter of what is sampled.
+
+The held-out split is the benchmark's held-out split of the region, unchanged, so the held-out
+success that decides when training stops is measured with the benchmark's own episodes. A second
+builder makes the trivial variant used by the learning test: the target in view, 2.5 m away.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from factorynav.tasks import episodes as ep
+from factorynav.tasks import factory_plan as fp
+from factorynav.tasks.occupancy import occupancy_for
+
+SUBGOAL_DEPTH_M = 1.0  # a channel sub-goal lies this far past the doorway, inside the next region
+ENTRY_DEPTH_M = 1.0
+ENTRY_YAW_JITTER = (-0.4, 0.0, 0.4)
+CHANNEL_SHARE = 0.25
+
+
+def channel_subgoal(channel: fp.ChannelSpec, into_region: int) -> tuple[float, float]:
+    """Where a region model is sent to hand over into `into_region` (shared with the distributed agent)."""
+    return channel.mouth(into_region, SUBGOAL_DEPTH_M)
+
+
+def entry_poses(channel: fp.ChannelSpec, region: int) -> list[tuple[float, float, float]]:
+    x, y = channel.mouth(region, ENTRY_DEPTH_M)
+    yaw = math.atan2(y - channel.center[1], x - channel.center[0])
+    return [(round(x, 3), round(y, 3), round(yaw + j, 4)) for j in ENTRY_YAW_JITTER]
+
+
+def region_channels(region: int) -> list[fp.ChannelSpec]:
+    return [c for c in fp.CHANNELS if region in c.regions]
+
+
+def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH) -> dict:
+    base = ep.load(base_path)
+    occ = occupancy_for(base["generation"]["plan_seed"])
+    task_id = ep.task_id_for_region(region)
+    starts = [tuple(s) for s in base["starts"][str(region)]]
+    entries = [p for c in region_channels(region) for p in entry_poses(c, region)]
+    targets = [(*t["xy"], t["id"]) for t in base["targets"][str(region)]["train"]]
+    subgoals = []
+    for c in region_channels(region):
+        other = c.regions[0] if c.regions[1] == region else c.regions[1]
+        subgoals.append((*channel_subgoal(c, other), f"R{region}-to-R{other}", {region, other}))
+
+    plain, channel = [], []
+    for s in starts + entries:
+        tree = ep.PathTree(occ, s)
+        for x, y, tid in targets:
+            rec = ep.path_episode(f"R{region}-cur-{len(plain):04d}", s, (x, y, tid), occ, tree)
+            if rec and rec["geodesic_distance"] >= 1.5 and set(rec_regions(rec)) == {region}:
+                plain.append(rec)
+        for x, y, tid, allowed in subgoals:
+            if math.dist(s[:2], (x, y)) < 2.5:
+                continue  # an entry pose right beside the doorway it came through
+            rec = ep.path_episode(f"R{region}-sub-{len(channel):04d}", s, (x, y, tid), occ, tree)
+            if rec and set(rec_regions(rec)) <= allowed:
+                channel.append(rec)
+    if not channel:
+        raise RuntimeError(f"no channel sub-goal is reachable in region {region}")
+    repeat = max(1, round(CHANNEL_SHARE / (1 - CHANNEL_SHARE) * len(plain) / len(channel)))
+    train = plain + [dict(r, episode_id=f"{r['episode_id']}-rep{k}") for k in range(repeat) for r in channel]
+    tasks = {task_id: {"train": train, "heldout": ep.episodes_for(task_id, "heldout", base_path)}}
+    return ep.derive(base, tasks, purpose=f"lstm_ppo training curriculum for region {region}: training "
+                     f"targets + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes)")
+
+
+def rec_regions(rec: dict) -> list[int]:
+    return [rec["start_region"], rec["target_region"], *(
+        r for name in rec["channels_crossed"] for r in map(int, name.split("_")[1:]))]
+
+
+def target_in_view(region: int = 2, episodes: int = 40, distance: float = 2.5, max_bearing: float = 0.6,
+                   seed: int = 0, base_path=ep.DEFAULT_EPISODES_PATH) -> dict:
+    """The trivial variant: open floor, the target `distance` m away within ±`max_bearing` rad of the heading."""
+    base = ep.load(base_path)
+    occ = occupancy_for(base["generation"]["plan_seed"])
+    rng = np.random.default_rng(seed)
+    x0, y0, x1, y1 = fp.REGION_BY_INDEX[region].bounds
+    split_eps: dict[str, list] = {"train": [], "heldout": []}
+    for split, eps in split_eps.items():
+        while len(eps) < episodes:
+            x, y = rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)
+            yaw = rng.uniform(-math.pi, math.pi)
+            b = yaw + rng.uniform(-max_bearing, max_bearing)
+            tx, ty = x + distance * math.cos(b), y + distance * math.sin(b)
+            if min(occ.clearance_at(x, y), occ.clearance_at(tx, ty)) < 1.2 or not occ.line_of_sight((x, y), (tx, ty)):
+                continue
+            rec = ep.path_episode(f"view-{split}-{len(eps):03d}", (round(x, 3), round(y, 3), round(yaw, 4)),
+                                  (round(tx, 3), round(ty, 3), f"view-{split}-T{len(eps):03d}"), occ)
+            if rec and rec["target_region"] == region:
+                eps.append(rec)
+    return ep.derive(base, {ep.task_id_for_region(region): split_eps},
+                     purpose=f"trivial variant: target in view {distance} m ahead (learning test)")
+
+
+def write(payload: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return ep.write(payload, path)

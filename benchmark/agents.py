@@ -10,7 +10,9 @@ actions:
 
 It sees only the observation the task returns (`rgb`, `depth`, `target`, `prev_velocity`,
 `prev_reward`). An agent that sets `privileged = True` also receives a `PrivilegedState` (robot
-pose, target position, the occupancy map); tables mark such agents. `act_batch` is the optional
+pose, target position, the occupancy map); one that sets `localized = True` receives a `Localization`
+(its pose and the target's position in the world frame, like a GPS+compass, but no map). Tables mark
+both. `bind_task(task_id)` is called once before a task's episodes (e.g. to pick that region's model). `act_batch` is the optional
 batched form for vector envs; by default it calls `act` per env on per-env copies.
 
 Three ways to register an agent:
@@ -49,10 +51,22 @@ class PrivilegedState:
     episode: dict
 
 
+@dataclass(frozen=True)
+class Localization:
+    """What a localized agent may see besides the observation: no map."""
+
+    pose: tuple[float, float, float]  # x, y (m), yaw (rad) in the world frame
+    target: tuple[float, float]
+
+
 class Agent:
     name: ClassVar[str] = ""
     version: ClassVar[str] = "0"
     privileged: ClassVar[bool] = False
+    localized: ClassVar[bool] = False
+
+    def bind_task(self, task_id: str) -> None:
+        """Called once before the episodes of `task_id`; raise AgentError if the agent cannot do that task."""
 
     def reset(self, seed: int | None = None) -> None:
         """Start of an episode. `seed` makes a stochastic agent repeatable."""

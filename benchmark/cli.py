@@ -156,7 +156,7 @@ def _eval_config(args, task: str, split: str, out: str | None):
     from factorynav.benchmark.evaluate import EvalConfig
 
     return EvalConfig(agent=args.agent, task=task, split=split, episodes=args.episodes, seed=args.seed,
-                      workers=args.workers, out=out, agent_kwargs=_parse_kwargs(args.agent_kwargs),
+                      workers=args.workers, ray_address=args.ray_address, out=out, agent_kwargs=_parse_kwargs(args.agent_kwargs),
                       video_episodes=_parse_int_list(getattr(args, "video", None), "--video"),
                       video_dir=getattr(args, "video_dir", None), progress=not args.no_progress,
                       wandb=args.wandb_mode != "disabled", wandb_project=args.wandb_project,
@@ -229,12 +229,28 @@ def cmd_leaderboard(args) -> None:
         print(f"wandb comparison run {run_id} ({args.wandb_mode})")
 
 
+def cmd_reproduce(args) -> None:
+    from factorynav.leaderboard.reproduce import ReproduceConfig, reproduce
+
+    if args.workers < 1:
+        raise CliError(f"--workers must be at least 1, got {args.workers}")
+    report = reproduce(ReproduceConfig(out=args.out, quick=args.quick, workers=args.workers, seed=args.seed,
+                                       ray_address=args.ray_address, wandb_mode=args.wandb_mode,
+                                       wandb_project=args.wandb_project, wandb_entity=args.wandb_entity,
+                                       progress=not args.no_progress))
+    print((Path(args.out) / "tables" / "success_rate_heldout.md").read_text())
+    print(f"reproduced in {report['wall_s']:.0f} s; {len(report['artefacts'])} artefacts under {args.out} "
+          f"(list in {Path(args.out) / 'reproduce.json'})")
+
+
 def _add_eval_args(s) -> None:
     s.add_argument("--agent", required=True, help="a registered agent name or module:Class")
     s.add_argument("--agent-kwargs", default=None, help="JSON object passed to the agent's constructor")
     s.add_argument("--episodes", type=int, default=None, help="only the first N episodes")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=1, help="worker processes, each with its own env")
+    s.add_argument("--ray-address", default=None,
+                   help="shard the episodes over Ray actors instead: local, auto, or ray://host:port")
     s.add_argument("--no-progress", action="store_true")
     _add_wandb_args(s)
 
@@ -306,6 +322,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--complete", action="store_true", help="also require every episode of the split")
     s.set_defaults(func=cmd_validate)
 
+    s = sub.add_parser("reproduce", help="evaluate the shipped models on every task and split: Table I, figures, wandb")
+    s.add_argument("--out", default="outputs/reproduce")
+    s.add_argument("--quick", action="store_true", help="only the first episodes of each cell (CI)")
+    s.add_argument("--workers", type=int, default=2)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--ray-address", default=None, help="shard the episodes over Ray: local, auto, or ray://host:port")
+    s.add_argument("--no-progress", action="store_true")
+    _add_wandb_args(s)
+    s.set_defaults(func=cmd_reproduce)
+
     s = sub.add_parser("leaderboard", help="rebuild the leaderboard page, tables and figures from results files")
     s.add_argument("--results-dir", default="leaderboard/results")
     s.add_argument("--out", default="leaderboard")
@@ -329,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         args.func(args)
-    except (CliError, EpisodeFileError, ValueError, KeyError) as e:
+    except (CliError, EpisodeFileError, ValueError, KeyError, FileNotFoundError) as e:
         msg = e.args[0] if e.args else str(e)
         print(f"factorynav {args.command}: error: {msg}", file=sys.stderr)
         return 2

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from factorynav.benchmark import metrics
-from factorynav.benchmark.agents import Agent, PrivilegedState, build_agent
+from factorynav.benchmark.agents import Agent, Localization, PrivilegedState, build_agent
 from factorynav.leaderboard import results as results_io
 
 
@@ -34,6 +34,7 @@ class EvalConfig:
     episodes: int | None = None  # the first N of the task's episodes (None: all)
     seed: int = 0
     workers: int = 1
+    ray_address: str | None = None  # shard episodes over Ray actors instead of local processes
     out: str | None = None  # results file (.jsonl); default results/<agent>/<task>-<split>-seed<seed>.jsonl
     agent_kwargs: dict = field(default_factory=dict)
     video_episodes: list[int] = field(default_factory=list)
@@ -71,6 +72,14 @@ def privileged_state(base_env) -> PrivilegedState:
                            occupancy=base_env.occupancy, episode=episode)
 
 
+def localization(base_env) -> Localization:
+    return Localization(pose=tuple(base_env.robot_pose[0].tolist()), target=tuple(base_env.current_episodes[0]["target"]))
+
+
+def _side_input(agent: Agent, base_env):
+    return privileged_state(base_env) if agent.privileged else localization(base_env) if agent.localized else None
+
+
 def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict:
     """Run one episode; never raises for the agent's faults (they become the record's `error`)."""
     base = env.unwrapped
@@ -89,7 +98,7 @@ def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict
         recorder.start(obs, info, episode)
     while error is None:
         try:
-            action = _check_action(agent.act(obs, privileged_state(base) if agent.privileged else None))
+            action = _check_action(agent.act(obs, _side_input(agent, base)))
         except Exception as e:
             error = (f"{type(e).__name__}: {e}" if isinstance(e, ValueError) and "malformed action" in str(e)
                      else f"agent.act raised {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")
@@ -125,6 +134,7 @@ def _worker_init(cfg: EvalConfig):
     torch.set_num_threads(1)
     _W["env"] = make_env(cfg.task, split=cfg.split)
     _W["agent"] = build_agent(cfg.agent, **cfg.agent_kwargs)
+    _W["agent"].bind_task(cfg.task)
     _W["cfg"] = cfg
 
 
@@ -154,8 +164,9 @@ def evaluate(cfg: EvalConfig) -> dict:
     if bad_video:
         raise ValueError(f"video episodes {bad_video} are outside the evaluated episodes 0..{n - 1}")
     probe = build_agent(cfg.agent, **cfg.agent_kwargs)  # fail fast, before any worker starts
+    probe.bind_task(cfg.task)
     header = results_io.make_header(agent_name=probe.name, agent_spec=cfg.agent, agent_version=str(probe.version),
-                                    privileged=bool(probe.privileged), checkpoint_hash=probe.checkpoint_hash,
+                                    privileged=bool(probe.privileged), localized=bool(probe.localized), checkpoint_hash=probe.checkpoint_hash,
                                     agent_kwargs=cfg.agent_kwargs, task=cfg.task, split=cfg.split,
                                     seed=cfg.seed, episodes_hash=episode_data.episodes_hash())
     path = cfg.results_path()
@@ -167,7 +178,13 @@ def evaluate(cfg: EvalConfig) -> dict:
 
         bar = tqdm(total=n, initial=n - len(todo), desc=f"{probe.name} {cfg.task} {cfg.split}", unit="ep")
     with results_io.RecordWriter(path) as writer:
-        if cfg.workers == 1 or len(todo) <= 1:
+        if cfg.ray_address and todo:
+            from factorynav.benchmark.ray_backend import evaluate_episodes
+
+            for rec in evaluate_episodes(cfg, todo, cfg.ray_address):
+                writer.write(rec)
+                bar and bar.update(1)
+        elif cfg.workers == 1 or len(todo) <= 1:
             if todo:
                 _worker_init(cfg)
                 try:

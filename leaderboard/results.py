@@ -66,7 +66,7 @@ def code_revision() -> str:
 
 
 def make_header(*, agent_name, agent_spec, agent_version, privileged, checkpoint_hash, agent_kwargs, task, split,
-                seed, episodes_hash) -> dict:
+                seed, episodes_hash, localized: bool = False) -> dict:
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -76,7 +76,7 @@ def make_header(*, agent_name, agent_spec, agent_version, privileged, checkpoint
     return {
         "format": RESULTS_FORMAT, "version": RESULTS_VERSION, "type": "header",
         "agent": {"name": agent_name, "spec": agent_spec, "version": agent_version, "privileged": privileged,
-                  "checkpoint_hash": checkpoint_hash, "kwargs": dict(agent_kwargs)},
+                  "localized": localized, "checkpoint_hash": checkpoint_hash, "kwargs": dict(agent_kwargs)},
         "task": task, "split": split, "seed": seed, "episodes_hash": episodes_hash,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "code_revision": code_revision(), "factorynav_version": fn_version,

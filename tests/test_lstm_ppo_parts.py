@@ -121,11 +121,39 @@ def test_lstm_ppo_agent_needs_a_valid_checkpoint(tmp_path):
 
     from factorynav.benchmark.agents import build_agent
 
-    with pytest.raises(ValueError, match="needs checkpoint=PATH"):
-        build_agent("lstm_ppo")
+    from factorynav.benchmark.agents import AgentError
+
+    with pytest.raises(AgentError, match="local region model"):
+        build_agent("lstm_ppo").bind_task("FactoryNav-Full-v0")
+    with pytest.raises(AgentError, match="has no model yet"):
+        build_agent("lstm_ppo").act({})
     bad = tmp_path / "bad.pt"
     bad.write_text("not a checkpoint")
     with pytest.raises(ValueError, match="not a readable FactoryNav LSTM-PPO checkpoint"):
         build_agent("lstm_ppo", checkpoint=str(bad))
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         build_agent("lstm_ppo", checkpoint=str(tmp_path / "missing.pt"))
+
+
+def test_learning_on_the_target_in_view_variant(tmp_path):
+    """A short fixed-seed run lifts greedy success far above the random agent's on the same episodes."""
+    import numpy as np
+
+    from factorynav.baselines.lstm_ppo import curriculum
+    from factorynav.baselines.lstm_ppo.train import TrainConfig, train
+    from factorynav.baselines.random_agent import RandomAgent
+    from factorynav.benchmark.evaluate import run_episode
+    from factorynav.tasks import make_env
+
+    episodes = curriculum.write(curriculum.target_in_view(region=2, episodes=20), tmp_path / "view.json")
+    env = make_env("FactoryNav-Region2-v0", split="heldout", max_episode_steps=40, episodes_path=str(episodes))
+    try:
+        random_success = np.mean([run_episode(env, RandomAgent(), i, 0)["success"] for i in range(20)])
+    finally:
+        env.close()
+    state = train(TrainConfig(task="FactoryNav-Region2-v0", seed=0, episodes_path=str(episodes), max_episode_steps=40,
+                              num_steps=128, lr=1e-3, total_env_steps=8000, eval_every=8, eval_episodes=20,
+                              patience=100, run_dir=str(tmp_path / "run"), wandb_mode="disabled"))
+    trained = [h["heldout_success"] for h in state["evals"]]
+    assert random_success <= 0.25
+    assert max(trained) >= 0.7 and max(trained) >= random_success + 0.45, (random_success, trained)

@@ -1,4 +1,8 @@
-"""`lstm_ppo`: the local region model as a benchmark agent (greedy: the policy's mean action)."""
+"""`lstm_ppo`: the local region model as a benchmark agent (greedy: the policy's mean action).
+
+Without `checkpoint=`, evaluating it on a region task loads the model that ships for that region
+(`models/region<N>.pt`, see `models/README.md`).
+"""
 
 from __future__ import annotations
 
@@ -8,43 +12,77 @@ from pathlib import Path
 import torch
 
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, as_numpy_action, preprocess
-from factorynav.benchmark.agents import Agent, register_agent
+from factorynav.benchmark.agents import Agent, AgentError, register_agent
+
+MODELS_DIR = Path(__file__).parent / "models"
+
+
+def shipped_checkpoint(region: int) -> Path:
+    path = MODELS_DIR / f"region{region}.pt"
+    if not path.is_file():
+        shipped = sorted(p.name for p in MODELS_DIR.glob("region*.pt"))
+        raise AgentError(f"no shipped lstm_ppo model for region {region} ({path}); shipped: {shipped}")
+    return path
+
+
+def load_network(checkpoint: str | Path) -> tuple[LocalRegionNet, str]:
+    from factorynav.baselines.lstm_ppo.train import load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    net = LocalRegionNet(NetConfig(**ck["config"]["net"]))
+    try:
+        net.load_state_dict(ck["model"])
+    except RuntimeError as e:
+        raise ValueError(f"{checkpoint}: the weights do not fit the network in its config: {e}") from None
+    net.eval()
+    return net, hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()
 
 
 @register_agent("lstm_ppo")
 class LSTMPPOAgent(Agent):
-    """The paper's local region model (CNN + stacked LSTM + PPO) from a checkpoint."""
+    """The paper's local region model (CNN + stacked LSTM + PPO); the shipped one per region, or a checkpoint."""
 
-    version = "0"
+    version = "1"
 
     def __init__(self, checkpoint: str | None = None):
-        if checkpoint is None:
-            raise ValueError("lstm_ppo needs checkpoint=PATH (a best.pt/last.pt written by "
-                             "factorynav.baselines.lstm_ppo.train); no trained models ship yet")
-        from factorynav.baselines.lstm_ppo.train import load_checkpoint
-
-        ck = load_checkpoint(checkpoint)
-        self.net = LocalRegionNet(NetConfig(**ck["config"]["net"]))
-        self.net.load_state_dict(ck["model"])
-        self._hash = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()
-        self.net.eval()
-        self.reset()
+        self.net, self._hash, self._explicit = None, None, checkpoint is not None
+        if checkpoint is not None:
+            self.net, self._hash = load_network(checkpoint)
+            self.reset()
 
     @classmethod
     def from_network(cls, net: LocalRegionNet) -> "LSTMPPOAgent":
         agent = cls.__new__(cls)
-        agent.net, agent._hash = net, None
+        agent.net, agent._hash, agent._explicit = net, None, True
         agent.reset()
         return agent
+
+    def bind_task(self, task_id: str) -> None:
+        if self._explicit:
+            return
+        from factorynav.tasks.registration import TASKS
+
+        region = TASKS[task_id].region if task_id in TASKS else None
+        if region is None:
+            raise AgentError(f"lstm_ppo is a local region model: on {task_id} give checkpoint=PATH, "
+                             "or evaluate distributed_lstm_ppo, which hands over between the region models")
+        self.net, self._hash = load_network(shipped_checkpoint(region))
+        self.reset()
 
     @property
     def checkpoint_hash(self):
         return self._hash
 
     def reset(self, seed=None):
+        self._require_model()
         self._state = self.net.initial_state(1)
 
+    def _require_model(self):
+        if self.net is None:
+            raise AgentError("lstm_ppo has no model yet: give checkpoint=PATH, or evaluate it on a region task")
+
     def act(self, observation, privileged=None):
+        self._require_model()
         x = preprocess({k: v[None, None] for k, v in observation.items()})
         with torch.no_grad():
             feat, self._state = self.net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._state)

@@ -7,8 +7,11 @@ training episodes are the region's training targets *plus* those channel jobs:
 
 * starts: the region's 10 start poses, and 3 entry poses per channel (1 m inside, yaw ±0.4 rad);
 * targets: the region's 40 training targets, and per channel a sub-goal 1 m past the doorway;
-* every reachable (start, target) pair; the channel episodes are repeated so that they are about
-  a quarter of what is sampled.
+* every reachable (start, target) pair, and "late starts" on its shortest path 3 m and 6 m
+  (geodesic) before the target, facing along the path: the same targets from nearer, so that a
+  fresh policy meets arrivals early (with only the full episodes, 55 % of region 1's first 86 k
+  steps ended in collisions and 9 % in arrivals);
+* the channel episodes are repeated so that they are about a quarter of what is sampled.
 
 The held-out split is the benchmark's held-out split of the region, unchanged, so the held-out
 success that decides when training stops is measured with the benchmark's own episodes. A second
@@ -24,8 +27,9 @@ import numpy as np
 
 from factorynav.tasks import episodes as ep
 from factorynav.tasks import factory_plan as fp
-from factorynav.tasks.occupancy import occupancy_for
+from factorynav.tasks.occupancy import occupancy_for, path_length
 
+LATE_START_REMAINING_M = (3.0, 6.0)
 SUBGOAL_DEPTH_M = 1.0  # a channel sub-goal lies this far past the doorway, inside the next region
 ENTRY_DEPTH_M = 1.0
 ENTRY_YAW_JITTER = (-0.4, 0.0, 0.4)
@@ -66,6 +70,10 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH) -> dict:
             rec = ep.path_episode(f"R{region}-cur-{len(plain):04d}", s, (x, y, tid), occ, tree)
             if rec and rec["geodesic_distance"] >= 1.5 and set(rec_regions(rec)) == {region}:
                 plain.append(rec)
+                for remaining in LATE_START_REMAINING_M:
+                    late = late_start(rec, remaining, f"R{region}-cur-{len(plain):04d}", occ)
+                    if late:
+                        plain.append(late)
         for x, y, tid, allowed in subgoals:
             if math.dist(s[:2], (x, y)) < 2.5:
                 continue  # an entry pose right beside the doorway it came through
@@ -79,6 +87,28 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH) -> dict:
     tasks = {task_id: {"train": train, "heldout": ep.episodes_for(task_id, "heldout", base_path)}}
     return ep.derive(base, tasks, purpose=f"lstm_ppo training curriculum for region {region}: training "
                      f"targets + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes)")
+
+
+def late_start(rec: dict, remaining: float, ep_id: str, occ) -> dict | None:
+    """The episode `rec` started on its own shortest path, `remaining` metres (geodesic) before the
+    target; the rest of a shortest path is a shortest path, so no search is needed."""
+    path = [tuple(p) for p in rec["shortest_path"]]
+    if path_length(path) < remaining + 1.5:
+        return None
+    acc = 0.0
+    for i in range(len(path) - 1, 0, -1):  # walk back from the target
+        seg = math.dist(path[i - 1], path[i])
+        if acc + seg >= remaining:
+            t = (remaining - acc) / seg
+            x = path[i][0] + (path[i - 1][0] - path[i][0]) * t
+            y = path[i][1] + (path[i - 1][1] - path[i][1]) * t
+            yaw = math.atan2(path[i][1] - y, path[i][0] - x)
+            rest = [(round(x, 3), round(y, 3))] + path[i:]
+            out = ep._episode_record(ep_id, (round(x, 3), round(y, 3), round(yaw, 4)),
+                                     (*rec["target"], rec["target_id"]), rest, occ)
+            return out if occ.clearance_at(x, y) >= 0.35 else None
+        acc += seg
+    return None
 
 
 def rec_regions(rec: dict) -> list[int]:

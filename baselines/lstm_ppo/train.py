@@ -1,14 +1,16 @@
 """Recurrent PPO for the local region model, top to bottom in the spirit of CleanRL.
 
-    python -m factorynav.baselines.lstm_ppo.train --task FactoryNav-Region1-v0 --total-env-steps 600000
+    python -m factorynav.baselines.lstm_ppo.train --task FactoryNav-Region1-v0 --total-env-steps 450000
 
-Every `eval_every` updates the greedy policy is scored on the region's held-out targets with the
-benchmark's own `run_episode`; as in the paper, held-out success decides whether training goes on:
-it stops when that success has not improved for `patience` evaluations (or the step budget runs
-out), and `best.pt` is the model with the best held-out success. Training-target success of the
-last 100 training episodes is logged beside it. `last.pt` is written every `checkpoint_every`
-updates (atomically): a run killed with SIGKILL resumes from it with network, optimizer, counters
-and history restored.
+A region task trains on the region's channel curriculum (curriculum.py: training targets plus
+channel sub-goals) unless `--episodes-path` names other episodes. Every `eval_every` updates the
+greedy policy is scored on the region's held-out targets with the benchmark's own `run_episode`; as
+in the paper, held-out success decides whether training goes on: it stops when that success has
+not improved for `patience` evaluations (after at least `min_env_steps`) or when the step budget
+runs out, and `best.pt` is the model with the best held-out success. Training-episode success of
+the last 100 episodes is logged beside it. `last.pt` is written every `checkpoint_every` updates
+(atomically): a run killed with SIGKILL resumes from it with network, optimizer, counters and
+history restored.
 """
 
 from __future__ import annotations
@@ -25,9 +27,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, preprocess
 from factorynav.baselines.lstm_ppo.rollout import (chunk_starts, compute_gae, gather, gather_state,
                                                    minibatches)
+from factorynav.benchmark.evaluate import run_episode  # imported up front: a long run must not pick up edits
 
 
 @dataclass
@@ -51,7 +55,9 @@ class TrainConfig:
     eval_every: int = 60  # updates (~30 k env steps)
     eval_episodes: int = 20
     patience: int = 6  # evaluations without held-out improvement before stopping
+    min_env_steps: int = 150_000  # no early stop before this (a model at 0 % has nothing to keep)
     checkpoint_every: int = 5
+    torch_threads: int = 1
     max_episode_steps: int | None = None
     episodes_path: str | None = None  # default: the region's channel curriculum (curriculum.py), held-out unchanged
     channel_curriculum: bool = True
@@ -83,9 +89,6 @@ def load_checkpoint(path: str | Path) -> dict:
 
 def evaluate_heldout(net: LocalRegionNet, env, episodes: int, seed: int) -> float:
     """Greedy success rate on the first `episodes` held-out episodes (the benchmark protocol)."""
-    from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
-    from factorynav.benchmark.evaluate import run_episode
-
     agent = LSTMPPOAgent.from_network(net)
     return float(np.mean([run_episode(env, agent, i, seed)["success"] for i in range(episodes)]))
 
@@ -95,11 +98,14 @@ def train(cfg: TrainConfig) -> dict:
 
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    # One thread: with more, any other busy process (a worker env, a second training run) makes
+    # the update's OpenMP threads wait on each other (measured: 0.4 s -> 44 s per update).
+    torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     net = LocalRegionNet(cfg.net)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
-    state = dict(update=0, global_step=0, best_heldout=-1.0, evals_since_best=0, history=[], wall_s=0.0)
+    state = dict(update=0, global_step=0, best_heldout=-1.0, evals_since_best=0, history=[], evals=[], wall_s=0.0)
     last = run_dir / "last.pt"
     if last.exists():
         ck = load_checkpoint(last)
@@ -108,6 +114,7 @@ def train(cfg: TrainConfig) -> dict:
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         state.update(ck["state"])
+        state.setdefault("evals", [])
         rng = np.random.default_rng([cfg.seed, state["update"]])
         print(f"resumed from {last}: update {state['update']}, {state['global_step']} env steps", flush=True)
     elif cfg.init_from:
@@ -128,7 +135,6 @@ def train(cfg: TrainConfig) -> dict:
     eval_env = make_env(cfg.task, split="heldout", **env_kw)
     wb = _wandb(cfg, run_dir)
     N, T = cfg.num_envs, cfg.num_steps
-    learn_threads = max(1, min(cfg.num_envs, os.cpu_count() or 1))
     chunks = chunk_starts(T, N, cfg.seq_len)
     recent = deque((h["success"] for h in state["history"][-100:]), maxlen=100)
     log_file = open(run_dir / "log.jsonl", "a")
@@ -142,7 +148,6 @@ def train(cfg: TrainConfig) -> dict:
             t_update = time.perf_counter()
             buf = {k: [] for k in ("obs", "start", "h", "c", "action", "logprob", "value", "reward", "done", "valid")}
             t_env = 0.0
-            torch.set_num_threads(1)  # the other core is stepping the worker env meanwhile
             for _t in range(T):
                 x = preprocess(obs)
                 starts = start_next
@@ -187,7 +192,6 @@ def train(cfg: TrainConfig) -> dict:
             adv, ret = compute_gae(rewards, values, dones, last_value * (~start_next).float(), cfg.gamma, cfg.gae_lambda)
 
             t_learn = time.perf_counter()
-            torch.set_num_threads(learn_threads)  # the workers wait during the update
             stats = []
             for _epoch in range(cfg.update_epochs):
                 for mb in minibatches(chunks, cfg.num_minibatches, rng):
@@ -225,6 +229,7 @@ def train(cfg: TrainConfig) -> dict:
             if state["update"] % cfg.eval_every == 0:
                 sr = evaluate_heldout(net, eval_env, cfg.eval_episodes, cfg.seed)
                 row["heldout_success"] = sr
+                state["evals"].append(dict(update=state["update"], env_steps=state["global_step"], heldout_success=sr))
                 if sr > state["best_heldout"]:
                     state["best_heldout"], state["evals_since_best"] = sr, 0
                     _save(run_dir / "best.pt", _payload(net, opt, cfg, state))
@@ -237,7 +242,7 @@ def train(cfg: TrainConfig) -> dict:
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
             if state["update"] % cfg.checkpoint_every == 0:
                 _save(last, _payload(net, opt, cfg, state))
-            if state["evals_since_best"] >= cfg.patience:
+            if state["evals_since_best"] >= cfg.patience and state["global_step"] >= cfg.min_env_steps:
                 print(f"held-out success has not improved for {cfg.patience} evaluations: stopping", flush=True)
                 break
         _save(last, _payload(net, opt, cfg, state))
@@ -280,6 +285,18 @@ def _wandb(cfg: TrainConfig, run_dir: Path):
     return wandb.init(project="factorynav", mode=cfg.wandb_mode, dir=str(run_dir), job_type="train",
                       name=f"lstm_ppo-{cfg.task}-seed{cfg.seed}", config=dataclasses.asdict(cfg),
                       reinit="create_new")
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    """A TrainConfig from its asdict() form (config.json, checkpoints, Ray jobs); unknown keys are errors."""
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(d) - names - {"code_revision"})
+    if unknown:
+        raise ValueError(f"unknown training options {unknown}; accepted: {sorted(names)}")
+    d = {k: v for k, v in d.items() if k in names}
+    if isinstance(d.get("net"), dict):
+        d["net"] = NetConfig(**d["net"])
+    return TrainConfig(**d)
 
 
 def _flag(text: str) -> bool:

@@ -1,0 +1,170 @@
+"""Train the four region models (local processes by default, or Ray jobs) and ship them.
+
+    python -m factorynav.baselines.lstm_ppo.train_regions --run-root runs/regions            # all four
+    python -m factorynav.baselines.lstm_ppo.train_regions --warm-start 1 --parallel 3        # the shipped recipe
+    python -m factorynav.baselines.lstm_ppo.train_regions --ray-address auto                 # on a Ray cluster
+    python -m factorynav.baselines.lstm_ppo.train_regions --ship-only --run-root runs/regions # copy into models/
+
+Each region is one run of `train.py` in `<run-root>/region<N>`, so a killed driver is simply run
+again: every run resumes from its own last checkpoint and a finished one returns at once.
+`--warm-start R` trains region R first and starts the other regions from its best model (their
+optimizer starts fresh); that is how the shipped models were made (see models/README.md).
+Any further `--key value` options are passed to every training run (e.g. `--total-env-steps 300000`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from factorynav.baselines.lstm_ppo.agent import MODELS_DIR
+from factorynav.baselines.lstm_ppo.train import TrainConfig, config_from_dict, load_checkpoint
+from factorynav.tasks import factory_plan as fp
+from factorynav.tasks.episodes import task_id_for_region
+
+
+def region_config(region: int, run_root: Path, overrides: dict, init_from: str | None = None) -> dict:
+    cfg = dataclasses.asdict(TrainConfig(task=task_id_for_region(region), seed=region,
+                                         run_dir=str(run_root / f"region{region}")))
+    cfg.update(overrides)
+    cfg["init_from"] = init_from if init_from else cfg.get("init_from")
+    config_from_dict(cfg)  # reject unknown or ill-typed options before anything starts
+    return cfg
+
+
+def _command(cfg: dict) -> list[str]:
+    args = [sys.executable, "-m", "factorynav.baselines.lstm_ppo.train"]
+    for k, v in cfg.items():
+        if k != "net" and v is not None:
+            args += [f"--{k.replace('_', '-')}", str(v)]
+    return args
+
+
+def run_local(configs: list[dict], parallel: int) -> None:
+    """Each config as its own process, at most `parallel` at a time; a failed run is an error."""
+    pending, running, failed = list(configs), [], []
+    while pending or running:
+        while pending and len(running) < parallel:
+            cfg = pending.pop(0)
+            Path(cfg["run_dir"]).mkdir(parents=True, exist_ok=True)
+            log = open(Path(cfg["run_dir"]) / "stdout.log", "a")
+            print(f"start {cfg['task']} -> {cfg['run_dir']}", flush=True)
+            running.append((subprocess.Popen(_command(cfg), stdout=log, stderr=subprocess.STDOUT), cfg, log))
+        time.sleep(2)
+        for item in list(running):
+            proc, cfg, log = item
+            if proc.poll() is not None:
+                running.remove(item)
+                log.close()
+                print(f"done  {cfg['task']} (exit {proc.returncode})", flush=True)
+                if proc.returncode:
+                    failed.append(f"{cfg['task']}: exit {proc.returncode}, see {cfg['run_dir']}/stdout.log")
+    if failed:
+        raise RuntimeError("training failed: " + "; ".join(failed))
+
+
+def train_regions(regions, run_root: Path, overrides: dict, parallel: int = 1, warm_start: int | None = None,
+                  ray_address: str | None = None) -> None:
+    def launch(configs):
+        if ray_address:
+            from factorynav.benchmark.ray_backend import train_jobs
+
+            for cfg, out in zip(configs, train_jobs(configs, ray_address)):
+                print(f"done  {cfg['task']}: {out}", flush=True)
+        else:
+            run_local(configs, parallel)
+
+    rest = list(regions)
+    init = None
+    if warm_start is not None:
+        if warm_start not in rest:
+            raise ValueError(f"--warm-start {warm_start} is not among the regions trained {rest}")
+        launch([region_config(warm_start, run_root, overrides)])
+        init = str(run_root / f"region{warm_start}" / "best.pt")
+        rest.remove(warm_start)
+    if rest:
+        launch([region_config(r, run_root, overrides, init) for r in rest])
+
+
+def export_model(run_dir: Path, region: int, out_dir: Path = MODELS_DIR) -> dict:
+    """Copy a run's best model (weights and config, no optimizer) and its training log into `out_dir`."""
+    run_dir = Path(run_dir)
+    best, last = load_checkpoint(run_dir / "best.pt"), load_checkpoint(run_dir / "last.pt")
+    cfg = config_from_dict(best["config"])
+    if cfg.task != task_id_for_region(region):
+        raise ValueError(f"{run_dir} trained {cfg.task}, not region {region}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.save(dict(model=best["model"], config=best["config"], update=best["update"],
+                    state={k: best["state"][k] for k in ("update", "global_step", "best_heldout", "wall_s")}),
+               out_dir / f"region{region}.pt")
+    logs = out_dir / f"region{region}"
+    logs.mkdir(exist_ok=True)
+    (logs / "log.jsonl").write_text((run_dir / "log.jsonl").read_text())
+    (logs / "episodes.jsonl").write_text("".join(json.dumps(h) + "\n" for h in last["state"]["history"]))
+    run_cfg = json.loads((run_dir / "config.json").read_text())
+    meta = dict(task=cfg.task, seed=cfg.seed, init_from=cfg.init_from, code_revision=run_cfg.get("code_revision"),
+                command=" ".join(["python -m factorynav.baselines.lstm_ppo.train"] + _command(best["config"])[3:]),
+                best_update=best["update"], env_steps_at_best=best["state"]["global_step"],
+                heldout_success_at_best=best["state"]["best_heldout"], env_steps_total=last["state"]["global_step"],
+                updates_total=last["state"]["update"], wall_s_total=round(last["state"]["wall_s"], 1),
+                evaluations=last["state"].get("evals", []))
+    (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return meta
+
+
+def _parse_overrides(extra: list[str]) -> dict:
+    if len(extra) % 2:
+        raise ValueError(f"training options come in '--key value' pairs, got {extra}")
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    out = {}
+    for k, v in zip(extra[::2], extra[1::2]):
+        name = k.lstrip("-").replace("-", "_")
+        if not k.startswith("--") or name not in fields or name in ("task", "run_dir", "net"):
+            raise ValueError(f"unknown training option {k!r}; accepted: "
+                             f"{sorted('--' + n.replace('_', '-') for n in fields if n not in ('task', 'run_dir', 'net'))}")
+        default = fields[name].default
+        out[name] = (v.lower() in ("1", "true", "yes")) if isinstance(default, bool) else (
+            type(default)(v) if default is not None else (int(v) if name == "max_episode_steps" else v))
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--regions", default=",".join(str(r.index) for r in fp.REGIONS))
+    p.add_argument("--run-root", default="runs/regions")
+    p.add_argument("--parallel", type=int, default=1, help="local training processes at a time")
+    p.add_argument("--warm-start", type=int, default=None, help="train this region first, start the others from it")
+    p.add_argument("--ray-address", default=None, help="run the jobs on Ray: local, auto, or ray://host:port")
+    p.add_argument("--ship", action="store_true", help="afterwards copy the best models into the package")
+    p.add_argument("--ship-only", action="store_true", help="only copy the finished runs' best models")
+    args, extra = p.parse_known_args(argv)
+    try:
+        regions = [int(r) for r in args.regions.split(",")]
+        bad = [r for r in regions if r not in fp.REGION_BY_INDEX]
+        if bad:
+            raise ValueError(f"unknown regions {bad}; accepted: {sorted(fp.REGION_BY_INDEX)}")
+        if args.parallel < 1:
+            raise ValueError(f"--parallel must be at least 1, got {args.parallel}")
+        root = Path(args.run_root)
+        if not args.ship_only:
+            train_regions(regions, root, _parse_overrides(extra), args.parallel, args.warm_start, args.ray_address)
+        if args.ship or args.ship_only:
+            for r in regions:
+                meta = export_model(root / f"region{r}", r)
+                print(f"shipped region {r}: held-out {meta['heldout_success_at_best']:.0%} at "
+                      f"{meta['env_steps_at_best']} env steps", flush=True)
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        print(f"train_regions: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

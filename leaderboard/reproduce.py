@@ -1,0 +1,122 @@
+"""`factorynav reproduce`: the paper's Table I from the shipped models, in one command.
+
+It evaluates the shipped models on all five tasks and both splits (the local region model
+`lstm_ppo` on the four regions, `distributed_lstm_ppo` on the entire factory, and the equal-budget
+global model if one ships), then writes, into `--out`:
+
+  results/<agent>/*.jsonl              the new results files (resumable: a rerun continues them)
+  LEADERBOARD.md, tables/*.md|csv|tex  Table I (success) beside the paper's row, SPL and collisions,
+                                       with the shipped baseline rows (oracle, reactive, random)
+  figures/success_*.png                bar charts with 95 % intervals
+  figures/training_success.png         Fig. 5-like curves, from the shipped training logs
+  figures/training_reward.png          Fig. 6-like curves
+  figures/route_full_map.png           Fig. 7-like route with the hand-over points
+  wandb/                               an offline wandb comparison run (or --wandb-mode online)
+
+`--quick` scores only the first episodes of each cell (for CI); its tables say how many.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from factorynav.tasks import episodes as ep
+
+SHIPPED_RESULTS = Path(__file__).parent / "results"
+SHIPPED_BASELINES = ("oracle", "reactive", "random")
+GLOBAL_MODEL = Path(__file__).resolve().parent.parent / "baselines" / "lstm_ppo" / "models" / "global.pt"
+
+
+@dataclass
+class ReproduceConfig:
+    out: str = "outputs/reproduce"
+    quick: bool = False
+    workers: int = 2
+    seed: int = 0
+    ray_address: str | None = None
+    wandb_mode: str = "offline"
+    wandb_project: str = "factorynav"
+    wandb_entity: str | None = None
+    progress: bool = True
+
+
+def evaluation_plan(global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, dict, list[str]]]:
+    """(results folder, agent, agent kwargs, tasks) for every model that ships."""
+    regions = [ep.task_id_for_region(i) for i in (1, 2, 3, 4)]
+    plan = [("lstm_ppo", "lstm_ppo", {}, regions),
+            ("distributed_lstm_ppo", "distributed_lstm_ppo", {}, [ep.FULL_TASK_ID])]
+    if global_model.is_file():
+        plan.append(("global_lstm_ppo", "lstm_ppo", {"checkpoint": str(global_model)}, [ep.FULL_TASK_ID]))
+    return plan
+
+
+def _route_figure(out: Path, seed: int) -> Path:
+    """Drive the distributed agent through one held-out full-map episode and draw it."""
+    from factorynav.benchmark.agents import build_agent
+    from factorynav.benchmark.evaluate import localization
+    from factorynav.leaderboard.figures import route_picture
+    from factorynav.tasks import make_env
+
+    eps = ep.episodes_for(ep.FULL_TASK_ID, "heldout")
+    index = next(i for i, e in enumerate(eps) if len(e["channels_crossed"]) >= 2)  # one with two hand-overs
+    env = make_env(ep.FULL_TASK_ID, split="heldout")
+    agent = build_agent("distributed_lstm_ppo")
+    try:
+        obs, info = env.reset(seed=seed + index, options={"episode_index": index})
+        agent.reset(seed=seed + index)
+        path = [env.unwrapped.robot_pose[0, :2].tolist()]
+        while True:
+            obs, _, term, trunc, info = env.step(agent.act(obs, localization(env.unwrapped)))
+            path.append(env.unwrapped.robot_pose[0, :2].tolist())
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    outcome = "success" if info["success"] else "collision" if info["collision"] else "timeout"
+    return route_picture(path, agent.events, eps[index], out,
+                         title=f"distributed_lstm_ppo, {eps[index]['episode_id']}: {outcome} (cf. paper Fig. 7)")
+
+
+def reproduce(cfg: ReproduceConfig) -> dict:
+    from factorynav.benchmark.evaluate import EvalConfig, evaluate, format_summary
+    from factorynav.leaderboard import figures, tables
+
+    out = Path(cfg.out)
+    t0 = time.perf_counter()
+    timings, new_files = {}, []
+    for folder, agent, kwargs, tasks in evaluation_plan():
+        for split in ep.SPLITS:
+            for task in tasks:
+                n = len(ep.episodes_for(task, split))
+                path = out / "results" / folder / f"{task}-{split}-seed{cfg.seed}.jsonl"
+                t = time.perf_counter()
+                summary = evaluate(EvalConfig(agent=agent, task=task, split=split, agent_kwargs=kwargs,
+                                              episodes=(2 if task != ep.FULL_TASK_ID else 1) if cfg.quick else n,
+                                              seed=cfg.seed, workers=cfg.workers, out=str(path),
+                                              progress=cfg.progress, ray_address=cfg.ray_address))
+                timings[f"{folder} {task} {split}"] = round(time.perf_counter() - t, 1)
+                new_files.append(path)
+                print(f"{folder:22s} {task:24s} {split:8s} {format_summary(summary)}", flush=True)
+    shipped = [p for name in SHIPPED_BASELINES for p in sorted((SHIPPED_RESULTS / name).glob("*.jsonl"))]
+    built = tables.build(shipped + new_files, out, require_complete=not cfg.quick)
+    model_dirs = sorted(p for p in (GLOBAL_MODEL.parent).glob("region*") if p.is_dir())
+    logs = {d.name: figures.read_training_log(d) for d in model_dirs if (d / "episodes.jsonl").is_file()}
+    artefacts = list(built["written"])
+    if logs:
+        artefacts += [str(p) for p in figures.training_curves(logs, out / "figures")]
+    artefacts.append(str(_route_figure(out / "figures" / "route_full_map.png", cfg.seed)))
+    run_id = None
+    if cfg.wandb_mode != "disabled":
+        from factorynav.leaderboard.wandb_log import log_comparison
+
+        named = {f"{m}_{s}": tables.table(built["runs"], m, s) for s in tables.SPLITS for m in tables.TABLE_METRICS}
+        figs = {Path(a).stem: a for a in artefacts if a.endswith(".png")}
+        run_id = log_comparison(named, figs, project=cfg.wandb_project, entity=cfg.wandb_entity,
+                                mode=cfg.wandb_mode, directory=str(out))
+    report = dict(quick=cfg.quick, wall_s=round(time.perf_counter() - t0, 1), evaluation_s=timings,
+                  artefacts=artefacts, wandb_run=run_id)
+    (out / "reproduce.json").write_text(json.dumps(report, indent=1) + "\n")
+    return report

@@ -35,7 +35,9 @@ class Cell:
 
 def agent_label(header: dict) -> str:
     agent = header["agent"]
-    return agent["name"] + (" †" if agent["privileged"] else " ‡" if agent.get("localized") else "")
+    kwargs = ",".join(f"{k}={Path(str(v)).name}" for k, v in sorted(agent.get("kwargs", {}).items()))
+    return agent["name"] + (f"[{kwargs}]" if kwargs else "") + (
+        " †" if agent["privileged"] else " ‡" if agent.get("localized") else "")
 
 
 def collect(results_files, require_complete: bool = True) -> tuple[dict, list[dict], list[str]]:

@@ -74,3 +74,77 @@ def test_persistent_off_route_recognition_replans():
     assert t.route == [2]
     events = [t.update(4, False) for _ in range(4)]
     assert events == [None, None, None, "replan"] and t.route == [4, 3, 2] and t.region == 4
+
+
+def _small_models(folder):
+    import dataclasses
+
+    import torch
+
+    from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig
+
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = NetConfig(rgb_embed=16, depth_embed=8, lstm_hidden=16)
+    for r in (1, 2, 3, 4):
+        torch.manual_seed(r)
+        torch.save(dict(model=LocalRegionNet(cfg).state_dict(), config=dict(task=f"FactoryNav-Region{r}-v0",
+                        net=dataclasses.asdict(cfg)), update=0, state={}), folder / f"region{r}.pt")
+    return folder
+
+
+class _SteerToTarget:
+    """A stand-in region model: turn toward the (sub-)goal it is given and drive."""
+
+    def reset(self):
+        pass
+
+    def act(self, obs):
+        import numpy as np
+
+        bearing = float(obs["target"][1])
+        return np.array([0.6 if abs(bearing) < 0.5 else 0.1, np.clip(2.0 * bearing, -1.5, 1.5)], np.float32)
+
+
+def test_distributed_agent_hands_over_through_a_channel_end_to_end(tmp_path):
+    from factorynav.baselines.distributed.agent import DistributedLSTMPPOAgent
+    from factorynav.benchmark.evaluate import run_episode
+    from factorynav.tasks import episodes as ep
+    from factorynav.tasks import make_env
+    from factorynav.tasks.occupancy import occupancy_for
+
+    base = ep.load()
+    rec = ep.path_episode("cross-000", (-3.0, 15.0, 0.0), (3.5, 15.0, "cross-T0"), occupancy_for(0))
+    assert rec["channels_crossed"] == ["channel_1_2"]
+    path = tmp_path / "cross.json"
+    ep.write(ep.derive(base, {ep.FULL_TASK_ID: {"train": [rec], "heldout": [rec]}}, purpose="hand-over test"), path)
+    agent = DistributedLSTMPPOAgent(models=str(_small_models(tmp_path / "models")), region_source="true")
+    env = make_env(ep.FULL_TASK_ID, split="heldout", max_episode_steps=200, episodes_path=str(path))
+    try:
+        # with the small (untrained) models the episode runs to its end without an error
+        out = run_episode(env, agent, 0, 0)
+        assert out["error"] is None and out["steps"] >= 1
+        assert agent.events[0]["kind"] == "start" and agent.events[0]["route"] == [1, 2]
+        # with steering stand-ins as region models, it crosses the channel, hands over and arrives
+        agent.policies = {r: _SteerToTarget() for r in (1, 2, 3, 4)}
+        out = run_episode(env, agent, 0, 0)
+    finally:
+        env.close()
+    assert out["success"] and out["error"] is None, out
+    (handover,) = [e for e in agent.events if e["kind"] == "handover"]
+    assert handover["from_region"] == 1 and handover["region"] == 2 and handover["pose"][0] > 0
+
+
+def test_distributed_agent_bad_input(tmp_path):
+    from factorynav.baselines.distributed.agent import DistributedLSTMPPOAgent
+    from factorynav.benchmark.agents import AgentError
+
+    with pytest.raises(AgentError, match="region_source must be one of"):
+        DistributedLSTMPPOAgent(region_source="gps")
+    with pytest.raises(AgentError, match="no region model for region 1"):
+        DistributedLSTMPPOAgent(models=str(tmp_path), region_source="true")
+    models = _small_models(tmp_path / "m")
+    with pytest.raises(AgentError, match="region classifier not found"):
+        DistributedLSTMPPOAgent(models=str(models), classifier=str(tmp_path / "none.pt"))
+    agent = DistributedLSTMPPOAgent(models=str(models), region_source="true")
+    with pytest.raises(AgentError, match="needs a Localization"):
+        agent.act({}, None)

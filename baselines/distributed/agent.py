@@ -37,6 +37,24 @@ DEFAULT_CLASSIFIER = Path(__file__).parent / "models" / "region_classifier.pt"
 REGION_SOURCES = ("classifier", "true")
 
 
+class RegionPolicy:
+    """A region model as the distributed agent drives it: a fresh LSTM state per leg, greedy actions."""
+
+    def __init__(self, net: LocalRegionNet):
+        self.net = net
+        self.reset()
+
+    def reset(self) -> None:
+        self._state = self.net.initial_state(1)
+
+    def act(self, obs: dict) -> np.ndarray:
+        x = preprocess({k: np.asarray(v)[None, None] for k, v in obs.items()})
+        with torch.no_grad():
+            feat, self._state = self.net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._state)
+            dist, _ = self.net.heads(feat[0])
+        return as_numpy_action(dist.mean[0])
+
+
 def load_region_models(models_dir=None) -> dict[int, LocalRegionNet]:
     folder = Path(models_dir) if models_dir else MODELS_DIR
     nets = {}
@@ -113,6 +131,7 @@ class DistributedLSTMPPOAgent(Agent):
                 self.classifier = region_classifier.load(path, self.nets)
             except (FileNotFoundError, ValueError) as e:
                 raise AgentError(f"{e} (or use region_source='true')") from None
+        self.policies = {r: RegionPolicy(net) for r, net in self.nets.items()}
         self.graph = ChannelGraph.factory()
         self.reward = RewardConfig()
         self.confirm_frames, self.cooldown_steps = int(confirm_frames), int(cooldown_steps)
@@ -138,7 +157,7 @@ class DistributedLSTMPPOAgent(Agent):
 
     def reset(self, seed=None):
         self.tracker: HandoverTracker | None = None
-        self._lstm = None
+        self._new_leg = True
         self._leg_prev_distance = None
         self.events: list[dict] = []  # hand-overs and re-plans, for route pictures
         self._t = 0
@@ -191,15 +210,12 @@ class DistributedLSTMPPOAgent(Agent):
             before = self.tracker.region
             event = self.tracker.update(recognised, reached, pose[:2])
             if event:
-                self._lstm, self._leg_prev_distance = None, None  # the next model starts afresh
+                self._new_leg, self._leg_prev_distance = True, None  # the next model starts afresh
                 self.events.append(dict(step=self._t, kind=event, region=self.tracker.region, from_region=before,
                                         pose=list(pose), route=list(self.tracker.route)))
-        net = self.nets[self.tracker.region]
-        if self._lstm is None:
-            self._lstm = net.initial_state(1)
-        x = preprocess({k: np.asarray(v)[None, None] for k, v in self._leg_target(observation, pose).items()})
-        with torch.no_grad():
-            feat, self._lstm = net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._lstm)
-            dist, _ = net.heads(feat[0])
+        policy = self.policies[self.tracker.region]
+        if self._new_leg:
+            policy.reset()
+            self._new_leg = False
         self._t += 1
-        return as_numpy_action(dist.mean[0])
+        return policy.act(self._leg_target(observation, pose))

@@ -145,7 +145,7 @@ def cmd_agents(args) -> None:
     for e in list_agents():
         try:
             cls = resolve_agent(e.name)
-            flags = " (privileged)" if cls.privileged else ""
+            flags = " (privileged)" if cls.privileged else " (localized)" if cls.localized else ""
             doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
             print(f"  {e.name:24s} v{cls.version:6s} {e.source:22s}{flags} {doc}")
         except Exception as err:  # a broken plug-in is listed with its error, not hidden
@@ -243,6 +243,14 @@ def cmd_reproduce(args) -> None:
           f"(list in {Path(args.out) / 'reproduce.json'})")
 
 
+def cmd_curves(args) -> None:
+    from factorynav.leaderboard.figures import read_training_log, training_curves
+
+    logs = {Path(d).name: read_training_log(Path(d)) for d in args.runs}
+    for p in training_curves(logs, Path(args.out)):
+        print(p)
+
+
 def _add_eval_args(s) -> None:
     s.add_argument("--agent", required=True, help="a registered agent name or module:Class")
     s.add_argument("--agent-kwargs", default=None, help="JSON object passed to the agent's constructor")
@@ -331,6 +339,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true")
     _add_wandb_args(s)
     s.set_defaults(func=cmd_reproduce)
+
+    s = sub.add_parser("curves", help="training curves (cf. paper Fig. 5 and 6) of training runs or shipped models")
+    s.add_argument("runs", nargs="+", help="run folders (with last.pt) or shipped model folders (with meta.json)")
+    s.add_argument("--out", default="outputs/curves")
+    s.set_defaults(func=cmd_curves)
 
     s = sub.add_parser("leaderboard", help="rebuild the leaderboard page, tables and figures from results files")
     s.add_argument("--results-dir", default="leaderboard/results")

@@ -13,8 +13,17 @@ import numpy as np  # noqa: E402
 
 
 def read_training_log(model_dir: Path) -> dict:
-    """A shipped model's logs: per-episode history (episodes.jsonl) and held-out evaluations (meta.json)."""
+    """Per-episode history and held-out evaluations of a shipped model's folder (episodes.jsonl and
+    meta.json) or of a training run folder (its last.pt), for curves of a run still going."""
     model_dir = Path(model_dir)
+    if not (model_dir / "episodes.jsonl").is_file() and (model_dir / "last.pt").is_file():
+        from factorynav.baselines.lstm_ppo.train import load_checkpoint
+
+        state = load_checkpoint(model_dir / "last.pt")["state"]
+        return {"episodes": state["history"], "evals": state.get("evals", []), "meta": {}}
+    if not (model_dir / "meta.json").is_file():
+        raise FileNotFoundError(f"{model_dir} is neither a shipped model folder (meta.json, episodes.jsonl) "
+                                "nor a training run folder (last.pt)")
     episodes = [json.loads(x) for x in (model_dir / "episodes.jsonl").read_text().splitlines() if x.strip()]
     meta = json.loads((model_dir / "meta.json").read_text())
     return {"episodes": episodes, "evals": meta.get("evaluations", []), "meta": meta}

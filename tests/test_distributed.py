@@ -55,7 +55,11 @@ def test_handover_follows_a_scripted_region_sequence():
     # region 2 glimpsed through the doorway twice: not enough to hand over
     events = [t.update(r, False) for r in (1, 2, 2, 1)]
     assert events == [None] * 4 and t.region == 1
-    # three frames in a row of region 2: hand over
+    # region 2 recognised for long, but far from the channel: a misrecognition, no hand-over
+    events = [t.update(2, False, near_channel=False) for _ in range(4)]
+    assert events == [None] * 4 and t.region == 1
+    assert t.update(1, False) is None
+    # near the channel, three frames in a row of region 2: hand over
     events = [t.update(2, False) for _ in range(3)]
     assert events == [None, None, "handover"] and t.region == 2 and t.next_region == 3
     # recognition flips back to region 1 right after the crossing: ignored, no re-plan

@@ -7,11 +7,13 @@ The paper's Section III-C / Fig. 3. Each step:
 3. the current region's model drives to the next channel's sub-goal (1 m past the doorway), or to
    the target itself in the last region; the sub-goal is given to it exactly as a target is (polar
    coordinates, and an eq. (2) reward for its previous-reward input);
-4. hand over once the robot has crossed: the sub-goal is reached, or the next region is recognised
-   for `confirm_frames` frames in a row. The new model starts with a fresh LSTM state, as it was
-   trained to (from entry poses inside the doorway).
+4. hand over once the robot has crossed: the sub-goal is reached, or, within `near_channel_m` of
+   the channel, the next region is recognised for `confirm_frames` frames in a row (a glimpse of
+   the office through a production-line window is not a crossing). The new model starts with a
+   fresh LSTM state, as it was trained to (from entry poses inside the doorway).
 Recovery: recognition that flips back at a channel is ignored for `cooldown_steps` after a hand-over;
-a region recognised persistently off the route makes the global step re-plan from there.
+a region recognised off the route for `replan_frames` frames in a row makes the global step
+re-plan from there.
 
 The agent is *localized*: it sees its pose and the target's position (a GPS+compass), which it
 needs to place the channel sub-goals in its own frame; it never sees the map.
@@ -71,7 +73,7 @@ class HandoverTracker:
     """Where along the route the robot is; decides hand-overs and re-plans from recognised regions."""
 
     def __init__(self, graph: ChannelGraph, goal_region: int, confirm_frames: int = 3, cooldown_steps: int = 15,
-                 replan_frames: int = 8):
+                 replan_frames: int = 15):
         self.graph, self.goal = graph, goal_region
         self.confirm, self.cooldown, self.replan_frames = confirm_frames, cooldown_steps, replan_frames
         self.route: list[int] | None = None
@@ -90,7 +92,7 @@ class HandoverTracker:
         self.route, self.index = self.graph.route(region, self.goal, xy), 0
         self._candidate, self._count, self._since = None, 0, self.cooldown
 
-    def update(self, recognised: int, subgoal_reached: bool, xy=None) -> str | None:
+    def update(self, recognised: int, subgoal_reached: bool, near_channel: bool = True, xy=None) -> str | None:
         """One step; returns "handover", "replan" or None."""
         self._since += 1
         if recognised == self._candidate:
@@ -98,7 +100,7 @@ class HandoverTracker:
         else:
             self._candidate, self._count = recognised, 1
         nxt = self.next_region
-        if nxt is not None and (subgoal_reached or (recognised == nxt and self._count >= self.confirm)):
+        if nxt is not None and (subgoal_reached or (near_channel and recognised == nxt and self._count >= self.confirm)):
             self.index += 1
             self._since, self._count = 0, 0
             return "handover"
@@ -117,7 +119,7 @@ class DistributedLSTMPPOAgent(Agent):
     localized = True
 
     def __init__(self, models: str | None = None, region_source: str = "classifier", classifier: str | None = None,
-                 confirm_frames: int = 3, cooldown_steps: int = 15):
+                 confirm_frames: int = 3, cooldown_steps: int = 15, near_channel_m: float = 3.0):
         if region_source not in REGION_SOURCES:
             raise AgentError(f"region_source must be one of {list(REGION_SOURCES)}, got {region_source!r}")
         self.nets = load_region_models(models)
@@ -135,6 +137,7 @@ class DistributedLSTMPPOAgent(Agent):
         self.graph = ChannelGraph.factory()
         self.reward = RewardConfig()
         self.confirm_frames, self.cooldown_steps = int(confirm_frames), int(cooldown_steps)
+        self.near_channel_m = float(near_channel_m)
         h = hashlib.sha256()
         for r in sorted(self.nets):
             for v in self.nets[r].state_dict().values():
@@ -205,10 +208,11 @@ class DistributedLSTMPPOAgent(Agent):
                                     route=list(self.tracker.route)))
         else:
             nxt = self.tracker.next_region
-            reached = nxt is not None and math.dist(
-                pose[:2], self.graph.channel(self.tracker.region, nxt).subgoals[nxt]) < self.reward.c_d
+            channel = self.graph.channel(self.tracker.region, nxt) if nxt is not None else None
+            reached = channel is not None and math.dist(pose[:2], channel.subgoals[nxt]) < self.reward.c_d
+            near = channel is not None and math.dist(pose[:2], channel.center) < self.near_channel_m
             before = self.tracker.region
-            event = self.tracker.update(recognised, reached, pose[:2])
+            event = self.tracker.update(recognised, reached, near, pose[:2])
             if event:
                 self._new_leg, self._leg_prev_distance = True, None  # the next model starts afresh
                 self.events.append(dict(step=self._t, kind=event, region=self.tracker.region, from_region=before,

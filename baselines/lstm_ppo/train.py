@@ -222,13 +222,19 @@ def train(cfg: TrainConfig) -> dict:
             dt = time.perf_counter() - t_update
             state["wall_s"] += dt
             pg_l, v_l, ent_v = np.mean(stats, 0)
+            last100 = state["history"][-100:]
             row = dict(update=state["update"], env_steps=state["global_step"], train_success_last100=
-                       (float(np.mean(recent)) if recent else None), policy_loss=pg_l, value_loss=v_l, entropy=ent_v,
+                       (float(np.mean(recent)) if recent else None),
+                       episode_return_last100=(float(np.mean([h["ret"] for h in last100])) if last100 else None),
+                       policy_loss=pg_l, value_loss=v_l, entropy=ent_v,
                        env_steps_per_s=T * N / dt, env_time_s=t_env, update_time_s=time.perf_counter() - t_learn,
                        wall_s=state["wall_s"])
             if state["update"] % cfg.eval_every == 0:
+                t_eval = time.perf_counter()
                 sr = evaluate_heldout(net, eval_env, cfg.eval_episodes, cfg.seed)
-                row["heldout_success"] = sr
+                row["heldout_success"], row["eval_time_s"] = sr, time.perf_counter() - t_eval
+                state["wall_s"] += row["eval_time_s"]  # wall time counts the held-out checks too
+                row["wall_s"] = state["wall_s"]
                 state["evals"].append(dict(update=state["update"], env_steps=state["global_step"], heldout_success=sr))
                 if sr > state["best_heldout"]:
                     state["best_heldout"], state["evals_since_best"] = sr, 0

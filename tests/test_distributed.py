@@ -56,7 +56,7 @@ def test_handover_follows_a_scripted_region_sequence():
     events = [t.update(r, False) for r in (1, 2, 2, 1)]
     assert events == [None] * 4 and t.region == 1
     # region 2 recognised for long, but far from the channel: a misrecognition, no hand-over
-    events = [t.update(2, False, near_channel=False) for _ in range(4)]
+    events = [t.update(2, False, near=set()) for _ in range(4)]
     assert events == [None] * 4 and t.region == 1
     assert t.update(1, False) is None
     # near the channel, three frames in a row of region 2: hand over
@@ -76,8 +76,14 @@ def test_persistent_off_route_recognition_replans():
     t = HandoverTracker(g, goal_region=2, confirm_frames=3, cooldown_steps=2, replan_frames=4)
     t.start(2)  # the robot believes it is in the target region already
     assert t.route == [2]
-    events = [t.update(4, False) for _ in range(4)]
-    assert events == [None, None, None, "replan"] and t.route == [4, 3, 2] and t.region == 4
+    # region 4 is no neighbour of region 2: recognising it there is a misrecognition
+    assert [t.update(4, False) for _ in range(6)] == [None] * 6 and t.route == [2]
+    # region 3 recognised away from the 2-3 channel: still no re-plan
+    assert [t.update(3, False, near=set()) for _ in range(6)] == [None] * 6 and t.route == [2]
+    # near the channel to region 3, for long enough: the robot did cross; re-plan from there
+    assert t.update(2, False) is None
+    events = [t.update(3, False, near={3}) for _ in range(4)]
+    assert events == [None, None, None, "replan"] and t.route == [3, 2] and t.region == 3
 
 
 def _small_models(folder):

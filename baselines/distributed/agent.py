@@ -12,8 +12,9 @@ The paper's Section III-C / Fig. 3. Each step:
    the office through a production-line window is not a crossing). The new model starts with a
    fresh LSTM state, as it was trained to (from entry poses inside the doorway).
 Recovery: recognition that flips back at a channel is ignored for `cooldown_steps` after a hand-over;
-a region recognised off the route for `replan_frames` frames in a row makes the global step
-re-plan from there.
+a neighbouring region recognised off the route for `replan_frames` frames in a row, near the channel
+to it, makes the global step re-plan from there (the robot can only have entered a region through
+one of its channels, so a recognition anywhere else is a misrecognition).
 
 The agent is *localized*: it sees its pose and the target's position (a GPS+compass), which it
 needs to place the channel sub-goals in its own frame; it never sees the map.
@@ -92,19 +93,21 @@ class HandoverTracker:
         self.route, self.index = self.graph.route(region, self.goal, xy), 0
         self._candidate, self._count, self._since = None, 0, self.cooldown
 
-    def update(self, recognised: int, subgoal_reached: bool, near_channel: bool = True, xy=None) -> str | None:
-        """One step; returns "handover", "replan" or None."""
+    def update(self, recognised: int, subgoal_reached: bool, near: set[int] | None = None, xy=None) -> str | None:
+        """One step; returns "handover", "replan" or None. `near`: the neighbouring regions whose
+        channel the robot is close to (None: all of them)."""
+        near = set(self.graph.neighbours(self.region)) if near is None else near
         self._since += 1
         if recognised == self._candidate:
             self._count += 1
         else:
             self._candidate, self._count = recognised, 1
         nxt = self.next_region
-        if nxt is not None and (subgoal_reached or (near_channel and recognised == nxt and self._count >= self.confirm)):
+        if nxt is not None and (subgoal_reached or (recognised == nxt in near and self._count >= self.confirm)):
             self.index += 1
             self._since, self._count = 0, 0
             return "handover"
-        if (recognised not in (self.region, nxt) and self._count >= self.replan_frames
+        if (recognised not in (self.region, nxt) and recognised in near and self._count >= self.replan_frames
                 and self._since >= self.cooldown):
             self.start(recognised, xy)
             return "replan"
@@ -115,7 +118,7 @@ class HandoverTracker:
 class DistributedLSTMPPOAgent(Agent):
     """One LSTM-PPO model per region, a channel-graph route between them, hand-over at the channels."""
 
-    version = "1"
+    version = "2"
     localized = True
 
     def __init__(self, models: str | None = None, region_source: str = "classifier", classifier: str | None = None,
@@ -207,11 +210,11 @@ class DistributedLSTMPPOAgent(Agent):
             self.events.append(dict(step=self._t, kind="start", region=recognised, pose=list(pose),
                                     route=list(self.tracker.route)))
         else:
-            nxt = self.tracker.next_region
-            channel = self.graph.channel(self.tracker.region, nxt) if nxt is not None else None
-            reached = channel is not None and math.dist(pose[:2], channel.subgoals[nxt]) < self.reward.c_d
-            near = channel is not None and math.dist(pose[:2], channel.center) < self.near_channel_m
-            before = self.tracker.region
+            here, nxt = self.tracker.region, self.tracker.next_region
+            reached = nxt is not None and math.dist(pose[:2], self.graph.channel(here, nxt).subgoals[nxt]) < self.reward.c_d
+            near = {n for n in self.graph.neighbours(here)
+                    if math.dist(pose[:2], self.graph.channel(here, n).center) < self.near_channel_m}
+            before = here
             event = self.tracker.update(recognised, reached, near, pose[:2])
             if event:
                 self._new_leg, self._leg_prev_distance = True, None  # the next model starts afresh

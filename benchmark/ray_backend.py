@@ -10,9 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 
 
 def _ray():
+    if "ray" not in sys.modules:
+        # One machine needs no ~/.ray/auth_token. Ray reads this at import: setting it later would
+        # start a cluster without auth that the already-imported client cannot talk to.
+        os.environ.setdefault("RAY_AUTH_MODE", "disabled")
     try:
         import ray
     except ImportError:
@@ -27,7 +32,6 @@ def session(address: str, num_cpus: int | None = None):
     if ray.is_initialized():
         yield ray
         return
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")  # one machine: no ~/.ray/auth_token
     kw = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
     if address == "local":
         ray.init(num_cpus=num_cpus, **kw)

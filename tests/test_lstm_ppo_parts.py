@@ -115,6 +115,20 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
     assert resumed == list(range(done + 1, state["update"] + 1))
     assert (run_dir / "best.pt").exists()
 
+    # shipping the run: weights without optimizer, its log and meta, and the generated README
+    import pytest
+
+    from factorynav.baselines.lstm_ppo.train_regions import export_model, write_models_readme
+
+    models = tmp_path / "models"
+    with pytest.raises(ValueError, match="trained FactoryNav-Region2-v0, not FactoryNav-Full-v0"):
+        export_model(run_dir, "global", "FactoryNav-Full-v0", models)
+    meta = export_model(run_dir, "region2", "FactoryNav-Region2-v0", models)
+    assert meta["env_steps_total"] == state["global_step"] and meta["updates_total"] == state["update"]
+    assert "optimizer" not in torch.load(models / "region2.pt", weights_only=False)
+    assert (models / "region2" / "log.jsonl").read_text() == (run_dir / "log.jsonl").read_text()
+    assert f"{state['global_step']:,}" in write_models_readme(models).read_text()
+
 
 def test_lstm_ppo_agent_needs_a_valid_checkpoint(tmp_path):
     import pytest
@@ -157,3 +171,25 @@ def test_learning_on_the_target_in_view_variant(tmp_path):
     trained = [h["heldout_success"] for h in state["evals"]]
     assert random_success <= 0.25
     assert max(trained) >= 0.7 and max(trained) >= random_success + 0.45, (random_success, trained)
+
+
+def test_global_budget_is_the_region_models_steps_together(tmp_path, capsys):
+    import json
+
+    import pytest
+
+    from factorynav.baselines.lstm_ppo import train_global
+
+    with pytest.raises(FileNotFoundError, match="no shipped region models"):
+        train_global.region_budget(tmp_path)
+    for n, steps in ((1, 1000), (2, 2500)):
+        (tmp_path / f"region{n}").mkdir()
+        (tmp_path / f"region{n}" / "meta.json").write_text(json.dumps({"env_steps_total": steps}))
+    assert train_global.region_budget(tmp_path) == 3500
+    cfg = train_global.global_config("runs/x", 3500)
+    assert (cfg.task, cfg.total_env_steps, cfg.channel_curriculum) == ("FactoryNav-Full-v0", 3500, False)
+    assert cfg.patience * cfg.eval_every * cfg.num_envs * cfg.num_steps > 3500  # never stops before the budget
+    assert train_global.main(["--ship-only", "--run-dir", str(tmp_path / "none")]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
+    assert train_global.main(["--total-env-steps", "0", "--run-dir", str(tmp_path / "none")]) == 2
+    assert "must be positive" in capsys.readouterr().err

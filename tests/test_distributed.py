@@ -158,3 +158,17 @@ def test_distributed_agent_bad_input(tmp_path):
     agent = DistributedLSTMPPOAgent(models=str(models), region_source="true")
     with pytest.raises(AgentError, match="needs a Localization"):
         agent.act({}, None)
+
+
+def test_channel_check_picks_each_channel_job_once_and_rejects_bad_input(capsys):
+    from factorynav.baselines.lstm_ppo import channel_check
+
+    full, picked, transit = channel_check.channel_episodes(2)  # region 2: channels to regions 1 and 3
+    cur = full["tasks"]["FactoryNav-Region2-v0"]["train"]
+    assert len({cur[i]["episode_id"] for i in picked}) == len(picked) == 26
+    assert len(transit) == 6  # 3 entry poses per channel, each to the other channel's sub-goal
+    assert {cur[i]["target_id"] for i in transit} == {"R2-to-R1", "R2-to-R3"}
+    assert channel_check.main(["--regions", "7"]) == 2
+    assert "unknown regions [7]" in capsys.readouterr().err
+    assert channel_check.main(["--regions", "1,2", "--checkpoint", "x.pt"]) == 2
+    assert "give one region" in capsys.readouterr().err

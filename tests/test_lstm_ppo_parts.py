@@ -128,6 +128,20 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
     assert "optimizer" not in torch.load(models / "region2.pt", weights_only=False)
     assert (models / "region2" / "log.jsonl").read_text() == (run_dir / "log.jsonl").read_text()
     assert f"{state['global_step']:,}" in write_models_readme(models).read_text()
+    assert meta["env_steps_cumulative"] == state["global_step"]
+
+    # a fine-tuned model counts the run it started from (here: as if `run` were a fine-tune of itself)
+    from factorynav.baselines.lstm_ppo.train_regions import fine_tune_parent
+
+    with pytest.raises(FileNotFoundError, match="ship region 3 first"):
+        fine_tune_parent(3, tmp_path / "ft", models)
+    assert fine_tune_parent(2, tmp_path / "ft", models) == str(tmp_path / "ft" / "parent.pt")
+    (run_dir / "parent_meta.json").write_text((tmp_path / "ft" / "parent_meta.json").read_text())
+    child = export_model(run_dir, "region2", "FactoryNav-Region2-v0", models)
+    assert child["parent"]["env_steps_total"] == state["global_step"]
+    assert child["env_steps_cumulative"] == 2 * state["global_step"]
+    text = write_models_readme(models).read_text()
+    assert f"| {2 * state['global_step']:,} | {state['global_step']:,} + {state['global_step']:,} |" in text
 
 
 def test_lstm_ppo_agent_needs_a_valid_checkpoint(tmp_path):
@@ -186,6 +200,9 @@ def test_global_budget_is_the_region_models_steps_together(tmp_path, capsys):
         (tmp_path / f"region{n}").mkdir()
         (tmp_path / f"region{n}" / "meta.json").write_text(json.dumps({"env_steps_total": steps}))
     assert train_global.region_budget(tmp_path) == 3500
+    (tmp_path / "region2" / "meta.json").write_text(json.dumps(
+        {"env_steps_total": 500, "parent": {"env_steps_total": 2500}}))  # fine-tuned: 2500 + 500
+    assert train_global.region_budget(tmp_path) == 4000
     cfg = train_global.global_config("runs/x", 3500)
     assert (cfg.task, cfg.total_env_steps, cfg.channel_curriculum) == ("FactoryNav-Full-v0", 3500, False)
     assert cfg.patience * cfg.eval_every * cfg.num_envs * cfg.num_steps > 3500  # never stops before the budget
@@ -193,3 +210,17 @@ def test_global_budget_is_the_region_models_steps_together(tmp_path, capsys):
     assert "checkpoint not found" in capsys.readouterr().err
     assert train_global.main(["--total-env-steps", "0", "--run-dir", str(tmp_path / "none")]) == 2
     assert "must be positive" in capsys.readouterr().err
+
+
+def test_channel_share_is_checked_and_sets_the_mix():
+    import pytest
+
+    from factorynav.baselines.lstm_ppo import curriculum
+
+    with pytest.raises(ValueError, match="strictly between 0 and 1"):
+        curriculum.region_curriculum(4, channel_share=1.0)
+    shares = []
+    for share in (0.25, 0.6):
+        train = curriculum.region_curriculum(4, channel_share=share)["tasks"]["FactoryNav-Region4-v0"]["train"]
+        shares.append(sum("-sub-" in e["episode_id"] for e in train) / len(train))
+    assert abs(shares[0] - 0.25) < 0.06 and abs(shares[1] - 0.6) < 0.06, shares

@@ -11,7 +11,8 @@ training episodes are the region's training targets *plus* those channel jobs:
   (geodesic) before the target, facing along the path: the same targets from nearer, so that a
   fresh policy meets arrivals early (with only the full episodes, 55 % of region 1's first 86 k
   steps ended in collisions and 9 % in arrivals);
-* the channel episodes are repeated so that they are about a quarter of what is sampled.
+* the channel episodes are repeated so that they are `channel_share` of what is sampled (a
+  quarter by default; the shipped models were fine-tuned at 0.6, see models/README.md).
 
 The held-out split is the benchmark's held-out split of the region, unchanged, so the held-out
 success that decides when training stops is measured with the benchmark's own episodes. A second
@@ -51,7 +52,9 @@ def region_channels(region: int) -> list[fp.ChannelSpec]:
     return [c for c in fp.CHANNELS if region in c.regions]
 
 
-def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH) -> dict:
+def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_share: float = CHANNEL_SHARE) -> dict:
+    if not 0 < channel_share < 1:
+        raise ValueError(f"channel_share must lie strictly between 0 and 1, got {channel_share}")
     base = ep.load(base_path)
     occ = occupancy_for(base["generation"]["plan_seed"])
     task_id = ep.task_id_for_region(region)
@@ -82,7 +85,7 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH) -> dict:
                 channel.append(rec)
     if not channel:
         raise RuntimeError(f"no channel sub-goal is reachable in region {region}")
-    repeat = max(1, round(CHANNEL_SHARE / (1 - CHANNEL_SHARE) * len(plain) / len(channel)))
+    repeat = max(1, round(channel_share / (1 - channel_share) * len(plain) / len(channel)))
     train = plain + [dict(r, episode_id=f"{r['episode_id']}-rep{k}") for k in range(repeat) for r in channel]
     tasks = {task_id: {"train": train, "heldout": ep.episodes_for(task_id, "heldout", base_path)}}
     return ep.derive(base, tasks, purpose=f"lstm_ppo training curriculum for region {region}: training "

@@ -61,6 +61,7 @@ class TrainConfig:
     max_episode_steps: int | None = None
     episodes_path: str | None = None  # default: the region's channel curriculum (curriculum.py), held-out unchanged
     channel_curriculum: bool = True
+    channel_share: float = 0.25  # of sampled training episodes that are channel jobs (curriculum.py)
     init_from: str | None = None  # start from another run's weights (e.g. region 1's best.pt); not its optimizer
     run_dir: str = "runs/lstm_ppo"
     wandb_mode: str = "offline"
@@ -273,7 +274,7 @@ def _training_episodes(cfg: TrainConfig, run_dir: Path) -> str | None:
 
     path = run_dir / "training_episodes.json"
     if not path.exists():
-        curriculum.write(curriculum.region_curriculum(region), path)
+        curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share), path)
     return str(path)
 
 

@@ -4,7 +4,7 @@
     python -m factorynav.baselines.lstm_ppo.train_global --run-dir runs/global --ship-only
 
 The step budget is not typed in: it is the sum of the env steps the shipped region models were
-trained for (their `meta.json`), so the comparison stays fair when they are retrained. The run
+trained for (their `meta.json`, counting the runs a fine-tuned model started from), so the comparison stays fair when they are retrained. The run
 uses the region runs' hyperparameters on `FactoryNav-Full-v0` (its training episodes already cross
 the channels) and spends the whole budget — the held-out check picks the kept model but never
 stops it early, since a shorter run would not be the same budget. A killed run is simply started
@@ -23,7 +23,7 @@ from pathlib import Path
 
 from factorynav.baselines.lstm_ppo.agent import MODELS_DIR
 from factorynav.baselines.lstm_ppo.train import TrainConfig, train
-from factorynav.baselines.lstm_ppo.train_regions import export_model, write_models_readme
+from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps, export_model, write_models_readme
 from factorynav.tasks.episodes import FULL_TASK_ID
 
 GLOBAL_SEED = 5  # the region runs use seeds 1-4
@@ -35,7 +35,7 @@ def region_budget(models_dir: Path = MODELS_DIR) -> int:
     if not metas:
         raise FileNotFoundError(f"no shipped region models in {models_dir} (region*/meta.json): "
                                 "train and ship them first (train_regions --ship)")
-    return sum(json.loads(p.read_text())["env_steps_total"] for p in metas)
+    return sum(cumulative_env_steps(json.loads(p.read_text())) for p in metas)
 
 
 def global_config(run_dir: str, total_env_steps: int, **overrides) -> TrainConfig:

@@ -7,7 +7,9 @@
 
 Each region is one run of `train.py` in `<run-root>/region<N>`, so a killed driver is simply run
 again: every run resumes from its own last checkpoint and a finished one returns at once.
-`--warm-start R` trains region R first and starts the other regions from its best model (their
+`--fine-tune-shipped` starts every region from its shipped model instead (the shipped models were
+made that way in a second round, see models/README.md); the exported meta keeps the first run's
+meta, so budgets count both. `--warm-start R` trains region R first and starts the other regions from its best model (their
 optimizer starts fresh); that is how the shipped models were made (see models/README.md).
 Any further `--key value` options are passed to every training run (e.g. `--total-env-steps 300000`).
 """
@@ -70,8 +72,23 @@ def run_local(configs: list[dict], parallel: int) -> None:
         raise RuntimeError("training failed: " + "; ".join(failed))
 
 
+def fine_tune_parent(region: int, run_dir: Path, models_dir: Path = MODELS_DIR) -> str:
+    """Copy the shipped model of `region` and its meta into the run folder and return the copy's
+    path: shipping the fine-tuned model later overwrites the original, and the meta keeps its steps."""
+    import shutil
+
+    src, meta = models_dir / f"region{region}.pt", models_dir / f"region{region}" / "meta.json"
+    if not (src.is_file() and meta.is_file()):
+        raise FileNotFoundError(f"--fine-tune-shipped: {src} or {meta} is missing; ship region {region} first")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not (run_dir / "parent.pt").exists():  # a rerun must not take the already fine-tuned model as parent
+        shutil.copyfile(meta, run_dir / "parent_meta.json")
+        shutil.copyfile(src, run_dir / "parent.pt")
+    return str(run_dir / "parent.pt")
+
+
 def train_regions(regions, run_root: Path, overrides: dict, parallel: int = 1, warm_start: int | None = None,
-                  ray_address: str | None = None) -> None:
+                  ray_address: str | None = None, fine_tune_shipped: bool = False) -> None:
     def launch(configs):
         if ray_address:
             from factorynav.benchmark.ray_backend import train_jobs
@@ -83,6 +100,11 @@ def train_regions(regions, run_root: Path, overrides: dict, parallel: int = 1, w
 
     rest = list(regions)
     init = None
+    if fine_tune_shipped:
+        if warm_start is not None:
+            raise ValueError("--fine-tune-shipped and --warm-start exclude each other")
+        launch([region_config(r, run_root, overrides, fine_tune_parent(r, run_root / f"region{r}")) for r in rest])
+        return
     if warm_start is not None:
         if warm_start not in rest:
             raise ValueError(f"--warm-start {warm_start} is not among the regions trained {rest}")
@@ -116,8 +138,19 @@ def export_model(run_dir: Path, name: str, task: str, out_dir: Path = MODELS_DIR
                 heldout_success_at_best=best["state"]["best_heldout"], env_steps_total=last["state"]["global_step"],
                 updates_total=last["state"]["update"], wall_s_total=round(last["state"]["wall_s"], 1),
                 evaluations=last["state"].get("evals", []))
+    parent = run_dir / "parent_meta.json"
+    if parent.is_file():  # a fine-tuned model: its budget includes the run it started from
+        meta["parent"] = json.loads(parent.read_text())
+    meta["env_steps_cumulative"] = meta["env_steps_total"] + cumulative_env_steps(meta.get("parent"))
     (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     return meta
+
+
+def cumulative_env_steps(meta: dict | None) -> int:
+    """Env steps spent on a model, counting the runs it was fine-tuned from."""
+    if not meta:
+        return 0
+    return meta.get("env_steps_cumulative", meta["env_steps_total"] + cumulative_env_steps(meta.get("parent")))
 
 
 def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
@@ -125,10 +158,24 @@ def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
     rows = []
     for meta_path in sorted(out_dir.glob("*/meta.json")):
         m = json.loads(meta_path.read_text())
-        rows.append(f"| {meta_path.parent.name} | {m['task']} | {m['seed']} | {m['env_steps_total']:,} | "
-                    f"{m['wall_s_total'] / 60:.0f} min | {m['env_steps_at_best']:,} | "
-                    f"{m['heldout_success_at_best']:.0%} | `{(m['code_revision'] or '?')[:12]}` |")
-    commands = sorted({json.loads(p.read_text())["command"] for p in out_dir.glob("*/meta.json")})
+        chain, p = [m], m.get("parent")
+        while p:
+            chain.append(p)
+            p = p.get("parent")
+        wall = sum(c["wall_s_total"] for c in chain)
+        runs = " + ".join(f"{c['env_steps_total']:,}" for c in reversed(chain))
+        rows.append(f"| {meta_path.parent.name} | {m['task']} | {m['seed']} | {cumulative_env_steps(m):,} | "
+                    f"{runs} | {wall / 60:.0f} min | "
+                    f"{m['env_steps_at_best']:,} | {m['heldout_success_at_best']:.0%} | "
+                    f"`{(m['code_revision'] or '?')[:12]}` |")
+    metas = [json.loads(p.read_text()) for p in out_dir.glob("*/meta.json")]
+    commands = []
+    for m in metas:  # the commands in the order they ran: parents first
+        chain = [m]
+        while chain[-1].get("parent"):
+            chain.append(chain[-1]["parent"])
+        commands += [c["command"] for c in reversed(chain)]
+    commands = sorted(set(commands), key=lambda c: ("--init-from" in c, c))
     text = "\n".join([
         "# Shipped LSTM-PPO models", "",
         "Generated by `python -m factorynav.baselines.lstm_ppo.train_regions --ship-only` (and",
@@ -139,8 +186,11 @@ def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
         "every held-out evaluation). Held-out success here is the training-time check on the first 20",
         "held-out episodes; the leaderboard scores all 100. `global` is the equal-budget ablation: one",
         "model for the whole factory, trained with the four region models' env steps together.", "",
-        "| model | task | seed | env steps (total) | wall time | env steps at best | held-out success at best (20 ep.) | code |",
-        "|---|---|---:|---:|---:|---:|---:|---|", *rows, "", "Commands:", "",
+        "A fine-tuned model (`--init-from`) counts the steps and wall time of the run it started from:",
+        "the runs column lists each run's env steps, first run first.", "",
+        "| model | task | seed | env steps (all runs) | runs | wall time | env steps at best (last run) | "
+        "held-out success at best (20 ep.) | code |",
+        "|---|---|---:|---:|---|---:|---:|---:|---|", *rows, "", "Commands:", "",
         *[f"    {c}" for c in commands], ""])
     path = out_dir / "README.md"
     path.write_text(text)
@@ -169,6 +219,8 @@ def main(argv=None) -> int:
     p.add_argument("--run-root", default="runs/regions")
     p.add_argument("--parallel", type=int, default=1, help="local training processes at a time")
     p.add_argument("--warm-start", type=int, default=None, help="train this region first, start the others from it")
+    p.add_argument("--fine-tune-shipped", action="store_true",
+                   help="start every region from its shipped model (steps are added to its budget)")
     p.add_argument("--ray-address", default=None, help="run the jobs on Ray: local, auto, or ray://host:port")
     p.add_argument("--ship", action="store_true", help="afterwards copy the best models into the package")
     p.add_argument("--ship-only", action="store_true", help="only copy the finished runs' best models")
@@ -182,7 +234,8 @@ def main(argv=None) -> int:
             raise ValueError(f"--parallel must be at least 1, got {args.parallel}")
         root = Path(args.run_root)
         if not args.ship_only:
-            train_regions(regions, root, _parse_overrides(extra), args.parallel, args.warm_start, args.ray_address)
+            train_regions(regions, root, _parse_overrides(extra), args.parallel, args.warm_start, args.ray_address,
+                          args.fine_tune_shipped)
         if args.ship or args.ship_only:
             for r in regions:
                 meta = export_model(root / f"region{r}", f"region{r}", task_id_for_region(r))

@@ -243,6 +243,17 @@ def cmd_reproduce(args) -> None:
           f"(list in {Path(args.out) / 'reproduce.json'})")
 
 
+def cmd_retrain(args) -> None:
+    from factorynav.baselines.retrain import retrain
+
+    try:
+        wall = retrain(args.run_root, args.parallel, args.region_env_steps, args.dry_run)
+    except (ValueError, RuntimeError) as e:
+        raise CliError(str(e)) from None
+    if wall:
+        print(f"retrained in {sum(wall.values()) / 60:.0f} min: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in wall.items()))
+
+
 def cmd_curves(args) -> None:
     from factorynav.leaderboard.figures import read_training_log, training_curves
 
@@ -339,6 +350,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true")
     _add_wandb_args(s)
     s.set_defaults(func=cmd_reproduce)
+
+    s = sub.add_parser("retrain", help="retrain every shipped learned model from scratch (hours; overwrites them)")
+    s.add_argument("--run-root", default="runs")
+    s.add_argument("--parallel", type=int, default=4, help="region runs side by side")
+    s.add_argument("--region-env-steps", type=int, default=350_000)
+    s.add_argument("--dry-run", action="store_true", help="only print the commands")
+    s.set_defaults(func=cmd_retrain)
 
     s = sub.add_parser("curves", help="training curves (cf. paper Fig. 5 and 6) of training runs or shipped models")
     s.add_argument("runs", nargs="+", help="run folders (with last.pt) or shipped model folders (with meta.json)")

@@ -114,7 +114,8 @@ def reproduce(cfg: ReproduceConfig) -> dict:
                 print(f"{folder:22s} {task:24s} {split:8s} {format_summary(summary)}", flush=True)
     shipped = [p for name in SHIPPED_BASELINES for p in sorted((SHIPPED_RESULTS / name).glob("*.jsonl"))]
     built = tables.build(shipped + new_files, out, require_complete=not cfg.quick)
-    model_dirs = sorted(p for p in (GLOBAL_MODEL.parent).glob("region*") if p.is_dir())
+    # every shipped model's log, the global ablation's (if it ships) after the four regions
+    model_dirs = sorted((p for p in GLOBAL_MODEL.parent.iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
     logs = {d.name: figures.read_training_log(d) for d in model_dirs if (d / "episodes.jsonl").is_file()}
     artefacts = list(built["written"])
     if logs:

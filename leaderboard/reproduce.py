@@ -6,7 +6,8 @@ global model if one ships), then writes, into `--out`:
 
   results/<agent>/*.jsonl              the new results files (resumable: a rerun continues them)
   LEADERBOARD.md, tables/*.md|csv|tex  Table I (success) beside the paper's row, SPL and collisions,
-                                       with the shipped baseline rows (oracle, reactive, random)
+                                       with the shipped baseline rows (oracle, reactive, random), and
+                                       the equal-budget ablation (steps, training time, full-map success)
   figures/success_*.png                bar charts with 95 % intervals
   figures/training_success.png         Fig. 5-like curves, from the shipped training logs
   figures/training_reward.png          Fig. 6-like curves
@@ -51,6 +52,36 @@ def evaluation_plan(global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, d
     if global_model.is_file():
         plan.append(("global_lstm_ppo", "lstm_ppo", {"checkpoint": str(global_model)}, [ep.FULL_TASK_ID]))
     return plan
+
+
+def ablation_table(runs: dict, models_dir: Path = GLOBAL_MODEL.parent) -> tuple[list[str], list[list[str]]] | None:
+    """The equal-budget ablation: the distributed agent (four region models) against the global
+    model, with the env steps and training time each cost, from the models' meta.json and the
+    full-map results; None until the global model ships."""
+    import json as _json
+
+    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps
+    from factorynav.benchmark import metrics
+
+    metas = {p.parent.name: _json.loads(p.read_text()) for p in sorted(models_dir.glob("*/meta.json"))}
+    if "global" not in metas:
+        return None
+
+    def wall(m):  # a fine-tuned model's time includes the run it started from
+        return m["wall_s_total"] + (wall(m["parent"]) if m.get("parent") else 0.0)
+
+    regions = [m for name, m in metas.items() if name.startswith("region")]
+    rows = []
+    for label, models in (("distributed_lstm_ppo ‡", regions), ("lstm_ppo[checkpoint=global.pt]", [metas["global"]])):
+        cells = []
+        for split in ("heldout", "train"):
+            recs = runs.get((label, split, ep.FULL_TASK_ID))
+            cells += ["—", "—"] if not recs else [f"{100 * metrics.success_rate(recs):.1f} %", f"{metrics.spl(recs):.3f}"]
+        rows.append([label, str(len(models)), f"{sum(cumulative_env_steps(m) for m in models):,}",
+                     f"{sum(wall(m) for m in models) / 60:.0f} min", *cells])
+    head = ["agent", "models", "env steps", "training time (sum over runs)", "full map held-out success",
+            "held-out SPL", "training-target success", "training-target SPL"]
+    return head, rows
 
 
 def route_episode(results_path: Path) -> int:
@@ -118,6 +149,13 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     model_dirs = sorted((p for p in GLOBAL_MODEL.parent.iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
     logs = {d.name: figures.read_training_log(d) for d in model_dirs if (d / "episodes.jsonl").is_file()}
     artefacts = list(built["written"])
+    ablation = ablation_table(built["runs"])
+    if ablation:
+        for ext, text in (("md", tables.to_markdown(*ablation)), ("csv", tables.to_csv(*ablation)),
+                          ("tex", tables.to_latex(*ablation, "Equal-budget ablation: distributed vs one global model"))):
+            path = out / "tables" / f"ablation_equal_budget.{ext}"
+            path.write_text(text)
+            artefacts.append(str(path))
     if logs:
         artefacts += [str(p) for p in figures.training_curves(logs, out / "figures")]
     picked = route_episode(out / "results" / "distributed_lstm_ppo" / f"{ep.FULL_TASK_ID}-heldout-seed{cfg.seed}.jsonl")

@@ -28,6 +28,7 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
     assert report["quick"] and len(report["evaluation_s"]) == 10 + 2 * GLOBAL_MODEL.is_file()
     if GLOBAL_MODEL.is_file():
         assert "| lstm_ppo[checkpoint=global.pt] |" in table, table
+        assert "| distributed_lstm_ppo ‡ | 4 |" in (out / "tables" / "ablation_equal_budget.md").read_text()
     runs = list((out / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and read_offline_run(runs[0])["tables"]
 
@@ -45,3 +46,22 @@ def test_retrain_runs_the_four_steps_in_dependency_order(capsys):
     assert "somewhere/frames" in steps["region classifier"] and "somewhere/global" in steps["global model"]
     assert main(["retrain", "--dry-run", "--parallel", "0"]) == 2
     assert "parallel must be at least 1" in capsys.readouterr().err
+
+
+def test_ablation_table_counts_steps_and_time_of_every_run(tmp_path):
+    from factorynav.leaderboard.reproduce import ablation_table
+
+    def meta(name, steps, wall, parent=None):
+        (tmp_path / name).mkdir()
+        m = {"env_steps_total": steps, "wall_s_total": wall, **({"parent": parent} if parent else {})}
+        (tmp_path / name / "meta.json").write_text(json.dumps(m))
+
+    for r in (1, 2, 3):
+        meta(f"region{r}", 100, 60.0)
+    meta("region4", 50, 30.0, parent={"env_steps_total": 50, "wall_s_total": 30.0})  # fine-tuned
+    assert ablation_table({}, tmp_path) is None  # nothing to compare before the global model ships
+    meta("global", 400, 600.0)
+    recs = [{"success": s, "geodesic_distance": 10.0, "path_length": 20.0} for s in (True, False, False, False)]
+    head, rows = ablation_table({("distributed_lstm_ppo ‡", "heldout", "FactoryNav-Full-v0"): recs}, tmp_path)
+    assert rows[0][:6] == ["distributed_lstm_ppo ‡", "4", "400", "4 min", "25.0 %", "0.125"]
+    assert rows[1][:4] == ["lstm_ppo[checkpoint=global.pt]", "1", "400", "10 min"] and rows[1][4] == "—"

@@ -172,3 +172,31 @@ def test_channel_check_picks_each_channel_job_once_and_rejects_bad_input(capsys)
     assert "unknown regions [7]" in capsys.readouterr().err
     assert channel_check.main(["--regions", "1,2", "--checkpoint", "x.pt"]) == 2
     assert "give one region" in capsys.readouterr().err
+
+
+def test_sampled_actions_are_seeded_and_greedy_ones_are_the_mean(tmp_path):
+    import numpy as np
+
+    from factorynav.benchmark.agents import AgentError, build_agent
+
+    models = _small_models(tmp_path / "m")
+    rng = np.random.default_rng(0)
+    obs = {"rgb": rng.integers(0, 255, (48, 64, 3), dtype=np.uint8),
+           "depth": rng.uniform(0.05, 10, (24, 32, 1)).astype(np.float32),
+           "target": np.array([5.0, 0.3], np.float32), "prev_velocity": np.zeros(2, np.float32),
+           "prev_reward": np.zeros(1, np.float32)}
+
+    def actions(agent, seed):
+        agent.reset(seed=seed)
+        return np.stack([agent.act(obs) for _ in range(5)])
+
+    greedy = build_agent("lstm_ppo", checkpoint=str(models / "region2.pt"))
+    sampled = build_agent("lstm_ppo", checkpoint=str(models / "region2.pt"), sample=True)
+    assert np.array_equal(actions(greedy, 1), actions(greedy, 2))  # the mean: no randomness
+    assert np.array_equal(actions(sampled, 1), actions(sampled, 1))  # seeded
+    assert not np.array_equal(actions(sampled, 1), actions(sampled, 2))
+    assert not np.allclose(actions(sampled, 1), actions(greedy, 1))
+    with pytest.raises(AgentError, match="sample must be true or false"):
+        build_agent("lstm_ppo", sample="yes")
+    with pytest.raises(AgentError, match="sample must be true or false"):
+        build_agent("distributed_lstm_ppo", models=str(models), region_source="true", sample=1)

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from factorynav.baselines.distributed.channel_graph import ChannelGraph
-from factorynav.baselines.lstm_ppo.agent import MODELS_DIR, load_network
+from factorynav.baselines.lstm_ppo.agent import MODELS_DIR, load_network, policy_action
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, as_numpy_action, preprocess
 from factorynav.benchmark.agents import Agent, AgentError, Localization, register_agent
 from factorynav.tasks import factory_plan as fp
@@ -43,8 +43,8 @@ REGION_SOURCES = ("classifier", "true")
 class RegionPolicy:
     """A region model as the distributed agent drives it: a fresh LSTM state per leg, greedy actions."""
 
-    def __init__(self, net: LocalRegionNet):
-        self.net = net
+    def __init__(self, net: LocalRegionNet, rng: torch.Generator | None = None):
+        self.net, self.rng = net, rng  # rng: sample from the policy instead of its mean
         self.reset()
 
     def reset(self) -> None:
@@ -55,7 +55,7 @@ class RegionPolicy:
         with torch.no_grad():
             feat, self._state = self.net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._state)
             dist, _ = self.net.heads(feat[0])
-        return as_numpy_action(dist.mean[0])
+        return as_numpy_action(policy_action(dist, self.rng)[0])
 
 
 def load_region_models(models_dir=None) -> dict[int, LocalRegionNet]:
@@ -122,7 +122,10 @@ class DistributedLSTMPPOAgent(Agent):
     localized = True
 
     def __init__(self, models: str | None = None, region_source: str = "classifier", classifier: str | None = None,
-                 confirm_frames: int = 3, cooldown_steps: int = 15, near_channel_m: float = 3.0):
+                 confirm_frames: int = 3, cooldown_steps: int = 15, near_channel_m: float = 3.0,
+                 sample: bool = False):
+        if not isinstance(sample, bool):
+            raise AgentError(f"sample must be true or false, got {sample!r}")
         if region_source not in REGION_SOURCES:
             raise AgentError(f"region_source must be one of {list(REGION_SOURCES)}, got {region_source!r}")
         self.nets = load_region_models(models)
@@ -136,7 +139,8 @@ class DistributedLSTMPPOAgent(Agent):
                 self.classifier = region_classifier.load(path, self.nets)
             except (FileNotFoundError, ValueError) as e:
                 raise AgentError(f"{e} (or use region_source='true')") from None
-        self.policies = {r: RegionPolicy(net) for r, net in self.nets.items()}
+        self._rng = torch.Generator() if sample else None  # one stream for all legs, seeded per episode
+        self.policies = {r: RegionPolicy(net, self._rng) for r, net in self.nets.items()}
         self.graph = ChannelGraph.factory()
         self.reward = RewardConfig()
         self.confirm_frames, self.cooldown_steps = int(confirm_frames), int(cooldown_steps)
@@ -162,6 +166,8 @@ class DistributedLSTMPPOAgent(Agent):
             raise AgentError(f"unknown task {task_id!r}")
 
     def reset(self, seed=None):
+        if self._rng is not None:
+            self._rng.manual_seed(0 if seed is None else int(seed))
         self.tracker: HandoverTracker | None = None
         self._new_leg = True
         self._leg_prev_distance = None

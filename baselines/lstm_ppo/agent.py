@@ -1,4 +1,5 @@
-"""`lstm_ppo`: the local region model as a benchmark agent (greedy: the policy's mean action).
+"""`lstm_ppo`: the local region model as a benchmark agent (greedy: the policy's mean action;
+`sample=True` draws from the policy's Gaussian instead, seeded by `reset(seed)`).
 
 Without `checkpoint=`, evaluating it on a region task loads the model that ships for that region
 (`models/region<N>.pt`, see `models/README.md`).
@@ -44,7 +45,10 @@ class LSTMPPOAgent(Agent):
 
     version = "1"
 
-    def __init__(self, checkpoint: str | None = None):
+    def __init__(self, checkpoint: str | None = None, sample: bool = False):
+        if not isinstance(sample, bool):
+            raise AgentError(f"sample must be true or false, got {sample!r}")
+        self.sample = sample
         self.net, self._hash, self._explicit = None, None, checkpoint is not None
         if checkpoint is not None:
             self.net, self._hash = load_network(checkpoint)
@@ -53,7 +57,7 @@ class LSTMPPOAgent(Agent):
     @classmethod
     def from_network(cls, net: LocalRegionNet) -> "LSTMPPOAgent":
         agent = cls.__new__(cls)
-        agent.net, agent._hash, agent._explicit = net, None, True
+        agent.net, agent._hash, agent._explicit, agent.sample = net, None, True, False
         agent.reset()
         return agent
 
@@ -76,6 +80,7 @@ class LSTMPPOAgent(Agent):
     def reset(self, seed=None):
         self._require_model()
         self._state = self.net.initial_state(1)
+        self._rng = torch.Generator().manual_seed(0 if seed is None else int(seed))
 
     def _require_model(self):
         if self.net is None:
@@ -87,4 +92,11 @@ class LSTMPPOAgent(Agent):
         with torch.no_grad():
             feat, self._state = self.net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._state)
             dist, _ = self.net.heads(feat[0])
-        return as_numpy_action(dist.mean[0])
+        return as_numpy_action(policy_action(dist, self._rng if self.sample else None)[0])
+
+
+def policy_action(dist: torch.distributions.Normal, rng: torch.Generator | None) -> torch.Tensor:
+    """The mean action, or with a generator a draw from the policy (what training acts with)."""
+    if rng is None:
+        return dist.mean
+    return dist.mean + dist.stddev * torch.randn(dist.mean.shape, generator=rng)

@@ -2,6 +2,7 @@
 
     python -m factorynav.baselines.lstm_ppo.channel_check --regions 2,3
     python -m factorynav.baselines.lstm_ppo.channel_check --regions 2 --checkpoint runs/ft/region2/parent.pt
+    python -m factorynav.baselines.lstm_ppo.channel_check --regions 2,3 --sample   # the stochastic policy
 
 Scores the greedy policy once on every distinct channel episode of the region's training
 curriculum (curriculum.py): from each start pose and each channel entry pose to each channel
@@ -31,7 +32,8 @@ def channel_episodes(region: int) -> tuple[dict, list[int], set[int]]:
     return cur, picked, transit
 
 
-def check_region(region: int, checkpoint: str | None = None, seed: int = 0, tmp_dir: str = "runs/channel_check") -> dict:
+def check_region(region: int, checkpoint: str | None = None, seed: int = 0, tmp_dir: str = "runs/channel_check",
+                 sample: bool = False) -> dict:
     from factorynav.baselines.lstm_ppo import curriculum
     from factorynav.benchmark.agents import build_agent
     from factorynav.benchmark.evaluate import run_episode
@@ -41,7 +43,7 @@ def check_region(region: int, checkpoint: str | None = None, seed: int = 0, tmp_
     cur, picked, transit = channel_episodes(region)
     task = ep.task_id_for_region(region)
     path = curriculum.write(cur, Path(tmp_dir) / f"region{region}_curriculum.json")
-    agent = build_agent("lstm_ppo", checkpoint=checkpoint) if checkpoint else build_agent("lstm_ppo")
+    agent = build_agent("lstm_ppo", sample=sample, **({"checkpoint": checkpoint} if checkpoint else {}))
     agent.bind_task(task)
     env = make_env(task, split="train", episodes_path=str(path))
     try:
@@ -49,7 +51,7 @@ def check_region(region: int, checkpoint: str | None = None, seed: int = 0, tmp_
     finally:
         env.close()
     others = [i for i in picked if i not in transit]
-    return dict(region=region, checkpoint=checkpoint or "shipped",
+    return dict(region=region, checkpoint=checkpoint or "shipped", policy="sampled" if sample else "greedy",
                 from_starts=f"{sum(wins[i] for i in others)}/{len(others)}",
                 transit=f"{sum(wins[i] for i in transit)}/{len(transit)}",
                 all=f"{sum(wins.values())}/{len(wins)}")
@@ -60,6 +62,7 @@ def main(argv=None) -> int:
     p.add_argument("--regions", default="1,2,3,4")
     p.add_argument("--checkpoint", default=None, help="a checkpoint instead of the shipped model (one region)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sample", action="store_true", help="draw actions from the policy instead of its mean")
     args = p.parse_args(argv)
     from factorynav.tasks import factory_plan as fp
 
@@ -75,7 +78,7 @@ def main(argv=None) -> int:
               "channel_check: error: --checkpoint scores one region's model: give one region", file=sys.stderr)
         return 2
     for r in regions:
-        print(json.dumps(check_region(r, args.checkpoint, args.seed)), flush=True)
+        print(json.dumps(check_region(r, args.checkpoint, args.seed, sample=args.sample)), flush=True)
     return 0
 
 

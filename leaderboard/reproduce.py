@@ -58,18 +58,12 @@ def ablation_table(runs: dict, models_dir: Path = GLOBAL_MODEL.parent) -> tuple[
     """The equal-budget ablation: the distributed agent (four region models) against the global
     model, with the env steps and training time each cost, from the models' meta.json and the
     full-map results; None until the global model ships."""
-    import json as _json
-
-    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps
+    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps, cumulative_wall_s
     from factorynav.benchmark import metrics
 
-    metas = {p.parent.name: _json.loads(p.read_text()) for p in sorted(models_dir.glob("*/meta.json"))}
+    metas = {p.parent.name: json.loads(p.read_text()) for p in sorted(models_dir.glob("*/meta.json"))}
     if "global" not in metas:
         return None
-
-    def wall(m):  # a fine-tuned model's time includes the run it started from
-        return m["wall_s_total"] + (wall(m["parent"]) if m.get("parent") else 0.0)
-
     regions = [m for name, m in metas.items() if name.startswith("region")]
     rows = []
     for label, models in (("distributed_lstm_ppo ‡", regions), ("lstm_ppo[checkpoint=global.pt]", [metas["global"]])):
@@ -78,7 +72,7 @@ def ablation_table(runs: dict, models_dir: Path = GLOBAL_MODEL.parent) -> tuple[
             recs = runs.get((label, split, ep.FULL_TASK_ID))
             cells += ["—", "—"] if not recs else [f"{100 * metrics.success_rate(recs):.1f} %", f"{metrics.spl(recs):.3f}"]
         rows.append([label, str(len(models)), f"{sum(cumulative_env_steps(m) for m in models):,}",
-                     f"{sum(wall(m) for m in models) / 60:.0f} min", *cells])
+                     f"{sum(cumulative_wall_s(m) for m in models) / 60:.0f} min", *cells])
     head = ["agent", "models", "env steps", "training time (sum over runs)", "full map held-out success",
             "held-out SPL", "training-target success", "training-target SPL"]
     return head, rows

@@ -12,7 +12,7 @@ training episodes are the region's training targets *plus* those channel jobs:
   fresh policy meets arrivals early (with only the full episodes, 55 % of region 1's first 86 k
   steps ended in collisions and 9 % in arrivals);
 * the channel episodes are repeated so that they are `channel_share` of what is sampled (a
-  quarter by default; the shipped models were fine-tuned at 0.6, see models/README.md).
+  quarter by default, as the shipped models were trained).
 
 The held-out split is the benchmark's held-out split of the region, unchanged, so the held-out
 success that decides when training stops is measured with the benchmark's own episodes. A second

@@ -141,40 +141,40 @@ def export_model(run_dir: Path, name: str, task: str, out_dir: Path = MODELS_DIR
     parent = run_dir / "parent_meta.json"
     if parent.is_file():  # a fine-tuned model: its budget includes the run it started from
         meta["parent"] = json.loads(parent.read_text())
-    meta["env_steps_cumulative"] = meta["env_steps_total"] + cumulative_env_steps(meta.get("parent"))
+    meta["env_steps_cumulative"] = cumulative_env_steps(meta)
     (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     return meta
 
 
+def lineage(meta: dict | None) -> list[dict]:
+    """A model's runs, first run first: the runs it was fine-tuned from, then its own."""
+    chain = []
+    while meta:
+        chain.append(meta)
+        meta = meta.get("parent")
+    return chain[::-1]
+
+
 def cumulative_env_steps(meta: dict | None) -> int:
     """Env steps spent on a model, counting the runs it was fine-tuned from."""
-    if not meta:
-        return 0
-    return meta.get("env_steps_cumulative", meta["env_steps_total"] + cumulative_env_steps(meta.get("parent")))
+    return sum(m["env_steps_total"] for m in lineage(meta))
+
+
+def cumulative_wall_s(meta: dict | None) -> float:
+    return sum(m["wall_s_total"] for m in lineage(meta))
 
 
 def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
     """models/README.md, generated from the shipped models' meta.json files (no typed-in numbers)."""
-    rows = []
-    for meta_path in sorted(out_dir.glob("*/meta.json")):
-        m = json.loads(meta_path.read_text())
-        chain, p = [m], m.get("parent")
-        while p:
-            chain.append(p)
-            p = p.get("parent")
-        wall = sum(c["wall_s_total"] for c in chain)
-        runs = " + ".join(f"{c['env_steps_total']:,}" for c in reversed(chain))
-        rows.append(f"| {meta_path.parent.name} | {m['task']} | {m['seed']} | {cumulative_env_steps(m):,} | "
-                    f"{runs} | {wall / 60:.0f} min | "
+    metas = {p.parent.name: json.loads(p.read_text()) for p in sorted(out_dir.glob("*/meta.json"))}
+    rows, commands = [], []
+    for name, m in metas.items():
+        runs = " + ".join(f"{c['env_steps_total']:,}" for c in lineage(m))
+        rows.append(f"| {name} | {m['task']} | {m['seed']} | {cumulative_env_steps(m):,} | "
+                    f"{runs} | {cumulative_wall_s(m) / 60:.0f} min | "
                     f"{m['env_steps_at_best']:,} | {m['heldout_success_at_best']:.0%} | "
                     f"`{(m['code_revision'] or '?')[:12]}` |")
-    metas = [json.loads(p.read_text()) for p in out_dir.glob("*/meta.json")]
-    commands = []
-    for m in metas:  # the commands in the order they ran: parents first
-        chain = [m]
-        while chain[-1].get("parent"):
-            chain.append(chain[-1]["parent"])
-        commands += [c["command"] for c in reversed(chain)]
+        commands += [c["command"] for c in lineage(m)]  # in the order they ran: parents first
     commands = sorted(set(commands), key=lambda c: ("--init-from" in c, c))
     text = "\n".join([
         "# Shipped LSTM-PPO models", "",

@@ -180,7 +180,8 @@ def cmd_benchmark(args) -> None:
     from factorynav.tasks import episodes as ep
 
     tasks = _task_ids() if args.tasks == "all" else args.tasks.split(",")
-    splits = list(ep.SPLITS) if args.splits == "both" else args.splits.split(",")
+    splits = (list(ep.SCORED_SPLITS) if args.splits == "both" else list(ep.SPLITS) if args.splits == "all"
+              else args.splits.split(","))
     for t in tasks:
         _check_choice(t, _task_ids(), "task")
     for s in splits:
@@ -331,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("benchmark", help="evaluate an agent on every task and split into a results folder")
     s.add_argument("--tasks", default="all", help="comma-separated task ids, or all")
-    s.add_argument("--splits", default="both", help="train, heldout, or both")
+    s.add_argument("--splits", default="both", help="train, validation, heldout, a comma list, both (train and heldout: the scored splits) or all")
     s.add_argument("--results-dir", default="leaderboard/results")
     _add_eval_args(s)
     s.set_defaults(func=cmd_benchmark)

@@ -37,7 +37,7 @@ WALL_HEIGHT = 3.0
 CHANNEL_WIDTH = 2.4  # the robot is 0.44 m wide: a channel leaves ~1 m on each side
 ROBOT_RADIUS = 0.22
 ROBOT_HEIGHT = 0.42  # any part whose bottom is below this height blocks the robot
-PLAN_VERSION = 1
+PLAN_VERSION = 2  # 2: one prop RNG stream per region
 
 
 @dataclass(frozen=True)
@@ -238,9 +238,10 @@ def _place_props(seed: int, walls: tuple[Wall, ...]) -> tuple[PlacedProp, ...]:
     # Imported here: occupancy imports this module for the plan's constants.
     from factorynav.tasks.occupancy import GridSpec, rasterize_polygons, wall_polygons
 
-    rng = np.random.default_rng(seed)
     placed: list[PlacedProp] = []
     for region in REGIONS:
+        # One stream per region, so a change to one region's theme leaves the others where they are.
+        rng = np.random.default_rng([seed, region.index])
         x0, y0, x1, y1 = region.bounds
         grid = GridSpec.covering((x0, y0, x1, y1), resolution=0.1)
         occupied = rasterize_polygons(grid, wall_polygons(walls))

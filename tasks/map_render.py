@@ -18,6 +18,7 @@ from factorynav.tasks.occupancy import occupancy_for  # noqa: E402
 START_STYLE = dict(marker="o", s=46, facecolor="black", edgecolor="white", linewidths=0.8, zorder=5)
 TRAIN_STYLE = dict(marker="s", s=30, facecolor="#1fd61f", edgecolor="black", linewidths=0.5, zorder=6)
 HELDOUT_STYLE = dict(marker="s", s=30, facecolor="#f5d90a", edgecolor="black", linewidths=0.5, zorder=6)
+VALIDATION_STYLE = dict(marker="D", s=22, facecolor="#3373f2", edgecolor="black", linewidths=0.5, zorder=6)
 
 
 def map_image(occupancy) -> np.ndarray:
@@ -56,10 +57,11 @@ def draw_map(ax=None, plan_seed: int = 0, episodes_path=episode_data.DEFAULT_EPI
         starts = np.array([s[:2] for v in payload["starts"].values() for s in v])
         ax.scatter(starts[:, 0], starts[:, 1], label="start positions", **START_STYLE)
         for split, style, label in (("train", TRAIN_STYLE, "training targets"),
+                                    ("validation", VALIDATION_STYLE, "validation targets"),
                                     ("heldout", HELDOUT_STYLE, "held-out targets")):
             pts = np.array([t["xy"] for v in payload["targets"].values() for t in v[split]])
             ax.scatter(pts[:, 0], pts[:, 1], label=label, **style)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.05), ncol=3, fontsize=9, frameon=False)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.05), ncol=4, fontsize=9, frameon=False)
     ax.set_xlim(ext[0], ext[1])
     ax.set_ylim(ext[2], ext[3])
     ax.set_aspect("equal")

@@ -46,7 +46,8 @@ CAMERA_FOVY = 1.0  # rad (57 deg vertical, 72 deg horizontal)
 CONTROL_FREQ = 10
 SIM_FREQ = 50
 TARGET_CUBE_SIZE = 0.4
-TARGET_COLORS = {"train": (0.1, 0.85, 0.1, 1.0), "heldout": (0.95, 0.85, 0.05, 1.0)}
+TARGET_COLORS = {"train": (0.1, 0.85, 0.1, 1.0), "validation": (0.2, 0.45, 0.95, 1.0),
+                 "heldout": (0.95, 0.85, 0.05, 1.0)}
 
 
 @dataclass(frozen=True)

@@ -87,7 +87,7 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_s
         raise RuntimeError(f"no channel sub-goal is reachable in region {region}")
     repeat = max(1, round(channel_share / (1 - channel_share) * len(plain) / len(channel)))
     train = plain + [dict(r, episode_id=f"{r['episode_id']}-rep{k}") for k in range(repeat) for r in channel]
-    tasks = {task_id: {"train": train, "heldout": ep.episodes_for(task_id, "heldout", base_path)}}
+    tasks = {task_id: {"train": train, "validation": ep.episodes_for(task_id, "validation", base_path)}}
     return ep.derive(base, tasks, purpose=f"lstm_ppo training curriculum for region {region}: training "
                      f"targets + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes)")
 

@@ -79,7 +79,7 @@ def load_checkpoint(path: str | Path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        ck = torch.load(path, map_location="cpu", weights_only=True)  # a checkpoint is data, never code
     except Exception as e:
         raise ValueError(f"{path} is not a readable FactoryNav LSTM-PPO checkpoint: {e}") from None
     missing = {"model", "config", "update"} - set(ck) if isinstance(ck, dict) else {"model"}
@@ -133,7 +133,7 @@ def train(cfg: TrainConfig) -> dict:
 
     env_kw = dict(max_episode_steps=cfg.max_episode_steps, episodes_path=_training_episodes(cfg, run_dir))
     envs = make_vec_env(cfg.task, cfg.num_envs, split="train", **env_kw)
-    eval_env = make_env(cfg.task, split="heldout", **env_kw)
+    eval_env = make_env(cfg.task, split="validation", **env_kw)
     wb = _wandb(cfg, run_dir)
     N, T = cfg.num_envs, cfg.num_steps
     chunks = chunk_starts(T, N, cfg.seq_len)

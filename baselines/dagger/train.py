@@ -1,0 +1,406 @@
+"""DAgger into the paper's local region network, top to bottom.
+
+    python -m factorynav.baselines.dagger.train --task FactoryNav-Region1-v0 --run-dir runs/dagger/region1
+
+The student is the unchanged Fig. 1 network (`LocalRegionNet`, the task's observation only: it never
+sees the map, its pose or a geodesic). The teacher is the privileged cost-to-go expert (`expert.py`),
+which labels every state the student visits. Each round:
+
+1. collect: episodes of the region's training curriculum (training targets, late starts, channel
+   jobs; `lstm_ppo/curriculum.py`) driven by a per-step mixture, the expert with probability beta and
+   the student otherwise (round 0: the expert alone; then `betas`, then 0), plus `check_episodes`
+   driven by the student alone; every step is labelled by the expert, and all rounds are kept;
+2. fit: `epochs_per_round` passes of behaviour cloning over the whole pool, whole episodes from a
+   zero LSTM state in `window`-step truncated-backprop windows, MSE between the student's squashed
+   mean action and the label in normalised action units;
+3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
+   benchmark's own `run_episode`; the best validation success is kept as `best.pt` (the paper's rule
+   "new-target success decides whether training goes on", on targets the scores never use), and the
+   run stops after `patience` rounds without improvement or at `stop_at` validation success.
+
+Collection and validation run in `workers` processes. After every round the run writes `last.pt`
+(network, optimizer, counters, RNG state) and the round's data (`data/round_NN.npz`) atomically; a
+killed run resumes at the last finished round with the log cut back to it. A resume on a machine
+without the data folder (only the committed checkpoint) continues with an empty pool.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, preprocess
+from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
+
+OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
+
+
+@dataclass
+class DaggerConfig:
+    task: str = "FactoryNav-Region1-v0"
+    seed: int = 0
+    rounds: int = 15
+    expert_episodes: int = 300  # round 0: the expert drives
+    episodes_per_round: int = 120  # later rounds: mixed control
+    check_episodes: int = 50  # student-driven, training curriculum, labelled and kept
+    betas: tuple[float, ...] = (0.5, 0.25)  # expert share of steps in rounds 1, 2, ...; 0 afterwards
+    epochs_per_round: int = 3
+    batch_episodes: int = 16
+    window: int = 32
+    lr: float = 5e-4
+    max_grad_norm: float = 1.0
+    validation_episodes: int = 50
+    patience: int = 5  # rounds without a better validation success before stopping
+    stop_at: float = 1.0  # validation success that ends training
+    min_rounds: int = 8
+    workers: int = 2
+    channel_share: float = 0.25
+    torch_threads: int = 1
+    max_episode_steps: int | None = None
+    episodes_path: str | None = None  # default: the region's curriculum (training + channel jobs)
+    run_dir: str = "runs/dagger"
+    wandb_mode: str = "offline"
+    net: NetConfig = field(default_factory=NetConfig)
+
+    def beta(self, round_index: int) -> float:
+        if round_index == 0:
+            return 1.0
+        return self.betas[round_index - 1] if round_index - 1 < len(self.betas) else 0.0
+
+
+# --- worker processes: collection and validation ---------------------------------------------
+_W: dict = {}
+
+
+def _worker_init(cfg_dict: dict, episodes_path: str | None) -> None:
+    torch.set_num_threads(1)
+    from factorynav.baselines.dagger.expert import CostToGoExpert
+    from factorynav.tasks import make_env
+
+    cfg = config_from_dict(cfg_dict)
+    kw = dict(max_episode_steps=cfg.max_episode_steps)
+    _W.update(cfg=cfg, version=None, net=LocalRegionNet(cfg.net).eval(),
+              train_env=make_env(cfg.task, split="train", episodes_path=episodes_path, **kw),
+              val_env=make_env(cfg.task, split="validation", **kw))
+    _W["expert"] = CostToGoExpert(_W["train_env"].unwrapped.occupancy)
+
+
+def _load_student(weights: str, version: int) -> LocalRegionNet:
+    if _W["version"] != version:
+        _W["net"].load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        _W["version"] = version
+    return _W["net"]
+
+
+def _collect_episode(job: dict) -> dict:
+    """One training episode under mixed control, every step labelled by the expert."""
+    env, expert = _W["train_env"], _W["expert"]
+    base = env.unwrapped
+    beta = job["beta"]
+    net = _load_student(job["weights"], job["version"]) if beta < 1 else None
+    rng = np.random.default_rng(job["seed"])
+    obs, info = env.reset(seed=job["seed"], options={"episode_index": job["index"]})
+    target = base.current_episodes[0]["target"]
+    state = net.initial_state(1) if net is not None else None
+    steps: dict[str, list] = {k: [] for k in (*OBS_KEYS, "label")}
+    student_steps = 0
+    while True:
+        x, y, yaw = base.robot_pose[0].tolist()
+        label = expert.action(x, y, yaw, target)
+        action = label
+        if net is not None:
+            with torch.no_grad():
+                feat, state = net.unroll(preprocess({k: np.asarray(v)[None, None] for k, v in obs.items()}),
+                                         torch.zeros(1, 1, dtype=torch.bool), state)
+                student = net.heads(feat[0])[0].mean[0].numpy().astype(np.float32)
+            if rng.random() >= beta:
+                action, student_steps = student, student_steps + 1
+        for k in OBS_KEYS:
+            steps[k].append(np.asarray(obs[k]))
+        steps["label"].append(label)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    arrays = {k: np.stack(v) for k, v in steps.items()}
+    arrays["depth"] = arrays["depth"].astype(np.float16)
+    return dict(arrays=arrays, success=bool(info["success"]), collision=bool(info["collision"]),
+                steps=len(steps["label"]), student_steps=student_steps, check=job["check"])
+
+
+def _validate_episode(job: dict) -> bool:
+    from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
+    from factorynav.benchmark.evaluate import run_episode
+
+    agent = LSTMPPOAgent.from_network(_load_student(job["weights"], job["version"]))
+    return bool(run_episode(_W["val_env"], agent, job["index"], job["seed"])["success"])
+
+
+# --- the pool of labelled data -----------------------------------------------------------------
+def _save_round(path: Path, episodes: list[dict]) -> None:
+    lengths = np.array([e["steps"] for e in episodes])
+    flat = {k: np.concatenate([e["arrays"][k] for e in episodes]) for k in episodes[0]["arrays"]}
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, lengths=lengths, **flat)
+    os.replace(tmp, path)
+
+
+def _load_round(path: Path) -> list[dict]:
+    with np.load(path) as z:
+        cuts = np.cumsum(z["lengths"])[:-1]
+        parts = {k: np.split(z[k], cuts) for k in z.files if k != "lengths"}
+    return [{k: parts[k][i] for k in parts} for i in range(len(cuts) + 1)]
+
+
+_SPAN = (torch.as_tensor(ACTION_HIGH) - torch.as_tensor(ACTION_LOW)) / 2
+_LOW = torch.as_tensor(ACTION_LOW)
+
+
+def normalised(action: torch.Tensor) -> torch.Tensor:
+    """Physical (linear, angular) -> [-1, 1]^2, the units the network's tanh head produces."""
+    return (action - _LOW) / _SPAN - 1
+
+
+def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> float:
+    """`epochs_per_round` passes over the pool; returns the mean per-step loss of the last pass."""
+    net.train()
+    losses: list[float] = []
+    for _epoch in range(cfg.epochs_per_round):
+        losses = []
+        order = rng.permutation(len(pool))
+        for b0 in range(0, len(order), cfg.batch_episodes):
+            batch = [pool[i] for i in order[b0:b0 + cfg.batch_episodes]]
+            length = max(len(e["label"]) for e in batch)
+            mask = torch.zeros(length, len(batch))
+            for j, e in enumerate(batch):
+                mask[:len(e["label"]), j] = 1
+
+            def padded(key, batch=batch, length=length):
+                out = np.zeros((length, len(batch), *batch[0][key].shape[1:]), batch[0][key].dtype)
+                for j, e in enumerate(batch):
+                    out[:len(e[key]), j] = e[key]
+                return out
+
+            obs = {k: padded(k) for k in OBS_KEYS}
+            labels = normalised(torch.as_tensor(padded("label")))
+            state = net.initial_state(len(batch))
+            no_reset = torch.zeros(cfg.window, len(batch), dtype=torch.bool)
+            for t0 in range(0, length, cfg.window):
+                t1 = min(length, t0 + cfg.window)
+                x = preprocess({k: v[t0:t1] for k, v in obs.items()})
+                feat, state = net.unroll(x, no_reset[:t1 - t0], state)
+                pred = torch.tanh(net.mean(feat))
+                m = mask[t0:t1]
+                loss = (((pred - labels[t0:t1]) ** 2).sum(-1) * m).sum() / m.sum().clamp(min=1)
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+                opt.step()
+                state = (state[0].detach(), state[1].detach())
+                losses.append(loss.item())
+    net.eval()
+    return float(np.mean(losses)) if losses else float("nan")
+
+
+# --- checkpoints -------------------------------------------------------------------------------
+def _save(path: Path, payload: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def _payload(net, opt, cfg, state, rng) -> dict:
+    return dict(model=net.state_dict(), optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
+                update=state["round"], state=dict(state), rng=rng.bit_generator.state,
+                torch_rng=torch.get_rng_state(), recipe="dagger")
+
+
+def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
+    if cfg.episodes_path:
+        return cfg.episodes_path
+    from factorynav.baselines.lstm_ppo import curriculum
+    from factorynav.tasks.registration import TASKS
+
+    region = TASKS[cfg.task].region if cfg.task in TASKS else None
+    if region is None:
+        return None
+    path = run_dir / "training_episodes.json"
+    if not path.exists():
+        curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share), path)
+    return str(path)
+
+
+# --- the loop ----------------------------------------------------------------------------------
+def train(cfg: DaggerConfig) -> dict:
+    from factorynav.baselines.lstm_ppo.train import load_checkpoint
+    from factorynav.tasks.episodes import episodes_for
+
+    run_dir = Path(cfg.run_dir)
+    (run_dir / "data").mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.torch_threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    net = LocalRegionNet(cfg.net).eval()
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    state = dict(round=0, env_steps=0, expert_steps=0, student_steps=0, best_validation=-1.0,
+                 rounds_since_best=0, wall_s=0.0, done=False)
+    last = run_dir / "last.pt"
+    if last.exists():
+        ck = load_checkpoint(last)
+        if ck["config"]["task"] != cfg.task:
+            raise ValueError(f"{last} belongs to a run on {ck['config']['task']}, not {cfg.task}")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        state.update(ck["state"])
+        rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)
+    _truncate_log(run_dir / "log.jsonl", state["round"])
+    if state["done"]:
+        return state
+    pool: list[dict] = []
+    for k in range(state["round"]):
+        f = run_dir / "data" / f"round_{k:02d}.npz"
+        if f.exists():
+            pool += _load_round(f)
+    episodes_path = _training_episodes(cfg, run_dir)
+    n_train = len(episodes_for(cfg.task, "train", episodes_path or _default_episodes()))
+    n_val = min(cfg.validation_episodes, len(episodes_for(cfg.task, "validation")))
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
+    weights = run_dir / "student.pt"
+    wb = _wandb(cfg, run_dir)
+    ctx = mp.get_context("forkserver")
+    with ctx.Pool(cfg.workers, initializer=_worker_init, initargs=(dataclasses.asdict(cfg), episodes_path)) as workers, \
+            open(run_dir / "log.jsonl", "a") as log:
+        while state["round"] < cfg.rounds:
+            t0 = time.perf_counter()
+            r = state["round"]
+            torch.save(net.state_dict(), weights)
+            beta = cfg.beta(r)
+            n_mixed = cfg.expert_episodes if r == 0 else cfg.episodes_per_round
+            n_check = 0 if r == 0 else cfg.check_episodes
+            seeds = rng.integers(0, 2**31, size=n_mixed + n_check)
+            indices = rng.integers(0, n_train, size=n_mixed + n_check)
+            jobs = [dict(index=int(i), seed=int(s), beta=beta if j < n_mixed else 0.0, check=j >= n_mixed,
+                         weights=str(weights), version=r) for j, (i, s) in enumerate(zip(indices, seeds))]
+            # 1. collect
+            episodes = workers.map(_collect_episode, jobs, chunksize=4)
+            t_collect = time.perf_counter() - t0
+            _save_round(run_dir / "data" / f"round_{r:02d}.npz", episodes)
+            pool += [e["arrays"] for e in episodes]
+            # 2. fit
+            t1 = time.perf_counter()
+            loss = fit(net, opt, pool, cfg, rng)
+            t_fit = time.perf_counter() - t1
+            # 3. validate on the validation split (never the scored held-out split)
+            t2 = time.perf_counter()
+            torch.save(net.state_dict(), weights)
+            val = float(np.mean(workers.map(_validate_episode, [
+                dict(index=i, seed=cfg.seed, weights=str(weights), version=r + 1) for i in range(n_val)])))
+            t_val = time.perf_counter() - t2
+            checks = [e for e in episodes if e["check"]]
+            steps = sum(e["steps"] for e in episodes)
+            student = sum(e["student_steps"] for e in episodes)
+            state.update(round=r + 1, env_steps=state["env_steps"] + steps,
+                         expert_steps=state["expert_steps"] + steps, student_steps=state["student_steps"] + student,
+                         wall_s=state["wall_s"] + time.perf_counter() - t0)
+            if val > state["best_validation"]:
+                state["best_validation"], state["rounds_since_best"] = val, 0
+                _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng))
+            else:
+                state["rounds_since_best"] += 1
+            row = dict(round=r + 1, beta=beta, episodes=len(episodes), env_steps=state["env_steps"],
+                       expert_labels=state["expert_steps"], pool_steps=int(sum(len(e["label"]) for e in pool)),
+                       loss=loss, validation_success=val,
+                       check_success=(float(np.mean([e["success"] for e in checks])) if checks else None),
+                       check_collision=(float(np.mean([e["collision"] for e in checks])) if checks else None),
+                       mixed_success=float(np.mean([e["success"] for e in episodes if not e["check"]])),
+                       collect_s=round(t_collect, 1), fit_s=round(t_fit, 1), validate_s=round(t_val, 1),
+                       env_steps_per_s=round(steps / t_collect, 1), wall_s=round(state["wall_s"], 1))
+            stop = (val >= cfg.stop_at or state["rounds_since_best"] >= cfg.patience) and state["round"] >= cfg.min_rounds
+            state["done"] = stop or state["round"] >= cfg.rounds
+            _save(last, _payload(net, opt, cfg, state, rng))
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+            if wb:
+                wb.log({k: v for k, v in row.items() if v is not None}, step=state["env_steps"])
+            print(json.dumps(row), flush=True)
+            if stop:
+                print(f"stopping after round {r + 1}: validation success {val:.2f}, best "
+                      f"{state['best_validation']:.2f}", flush=True)
+                break
+    if wb:
+        wb.finish()
+    return state
+
+
+def _default_episodes():
+    from factorynav.tasks.episodes import DEFAULT_EPISODES_PATH
+
+    return DEFAULT_EPISODES_PATH
+
+
+def _truncate_log(path: Path, rounds: int) -> None:
+    """Keep the log rows of the rounds the checkpoint holds (a kill after the row, before the
+    checkpoint, must not leave a row that the resumed run writes again)."""
+    if not path.exists():
+        return
+    rows = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    kept = []
+    for ln in rows:
+        try:
+            if json.loads(ln)["round"] <= rounds:
+                kept.append(ln)
+        except (json.JSONDecodeError, KeyError):
+            break  # a torn last line
+    path.write_text("".join(ln + "\n" for ln in kept))
+
+
+def _wandb(cfg: DaggerConfig, run_dir: Path):
+    if cfg.wandb_mode == "disabled":
+        return None
+    os.environ.setdefault("WANDB_SILENT", "true")
+    import wandb
+
+    return wandb.init(project="factorynav", mode=cfg.wandb_mode, dir=str(run_dir), job_type="train",
+                      name=f"dagger-{cfg.task}-seed{cfg.seed}", config=dataclasses.asdict(cfg), reinit="create_new")
+
+
+def config_from_dict(d: dict) -> DaggerConfig:
+    names = {f.name for f in dataclasses.fields(DaggerConfig)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"unknown DAgger options {unknown}; accepted: {sorted(names)}")
+    d = dict(d)
+    if isinstance(d.get("net"), dict):
+        d["net"] = NetConfig(**d["net"])
+    if "betas" in d:
+        d["betas"] = tuple(float(b) for b in d["betas"])
+    return DaggerConfig(**d)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    for f in dataclasses.fields(DaggerConfig):
+        if f.name == "net":
+            continue
+        default = f.default
+        if f.name == "betas":
+            p.add_argument("--betas", type=lambda s: tuple(float(v) for v in s.split(",")), default=default,
+                           metavar="B1,B2,...")
+            continue
+        kind = int if f.name == "max_episode_steps" else str if default is None else type(default)
+        p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.upper())
+    train(DaggerConfig(**vars(p.parse_args(argv))))
+
+
+if __name__ == "__main__":
+    main()

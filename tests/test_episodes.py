@@ -47,13 +47,27 @@ def test_every_task_has_100_episodes_per_split(episodes_payload):
 
 
 def test_target_sets_are_disjoint_and_large_enough(episodes_payload):
+    assert ep.SPLITS == ("train", "validation", "heldout")
     for region, by_split in episodes_payload["targets"].items():
-        train = {tuple(t["xy"]) for t in by_split["train"]}
-        held = {tuple(t["xy"]) for t in by_split["heldout"]}
-        assert len(train) >= 30 and len(held) >= 30
-        assert not train & held
-        for t in by_split["train"] + by_split["heldout"]:
-            assert fp.region_of(*t["xy"]) == int(region)
+        sets = {split: {tuple(t["xy"]) for t in by_split[split]} for split in ep.SPLITS}
+        ids = {split: {t["id"] for t in by_split[split]} for split in ep.SPLITS}
+        for split in ep.SPLITS:
+            assert len(sets[split]) >= 30, (region, split)
+            for t in by_split[split]:
+                assert fp.region_of(*t["xy"]) == int(region)
+        for a, b in (("train", "validation"), ("train", "heldout"), ("validation", "heldout")):
+            assert not sets[a] & sets[b], (region, a, b)
+            assert not ids[a] & ids[b], (region, a, b)
+            # targets 1.2 m apart across the splits too: no validation target sits on a held-out one
+            assert min(math.dist(p, q) for p in sets[a] for q in sets[b]) >= 1.2 - 1e-6
+
+
+def test_validation_episodes_never_share_a_target_with_the_scored_splits(episodes_payload):
+    for tid in TASKS:
+        val = {e["target_id"] for e in episodes_payload["tasks"][tid]["validation"]}
+        scored = {e["target_id"] for s in ep.SCORED_SPLITS for e in episodes_payload["tasks"][tid][s]}
+        assert len(episodes_payload["tasks"][tid]["validation"]) >= 50
+        assert not val & scored, tid
 
 
 def test_episodes_use_only_their_splits_targets(episodes_payload):
@@ -96,10 +110,12 @@ def test_full_map_episodes_cross_two_or_three_channels_often(episodes_payload):
 def test_split_statistics_are_reported_side_by_side(episodes_payload):
     stats = episodes_payload["target_split_stats"]
     for region in ("region1", "region2", "region3", "region4"):
-        tr, ho = stats[region]["train"], stats[region]["heldout"]
-        # same spatial distribution: clearance and distance from the starts are alike
-        assert abs(tr["clearance_m"]["mean"] - ho["clearance_m"]["mean"]) < 0.35
-        assert abs(tr["grid_geodesic_from_starts_m"]["mean"] - ho["grid_geodesic_from_starts_m"]["mean"]) < 3.0
+        tr = stats[region]["train"]
+        for other in ("validation", "heldout"):
+            ho = stats[region][other]
+            # same spatial distribution: clearance and distance from the starts are alike
+            assert abs(tr["clearance_m"]["mean"] - ho["clearance_m"]["mean"]) < 0.35
+            assert abs(tr["grid_geodesic_from_starts_m"]["mean"] - ho["grid_geodesic_from_starts_m"]["mean"]) < 3.0
 
 
 def test_straight_line_is_blocked_for_most_region_episodes(episodes_payload):

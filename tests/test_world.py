@@ -19,6 +19,19 @@ def test_plan_is_deterministic():
     assert fp.build_plan(0).content_hash == fp.build_plan(0).content_hash
 
 
+def test_each_region_has_its_own_prop_stream(monkeypatch):
+    """A new prop in one region's theme moves no prop of another region."""
+    walls = fp._walls()
+    before = fp._place_props(0, walls)
+    themes = dict(fp.THEMES)
+    themes["production_line"] = (*themes["production_line"], fp.PropRule("barrel", 3, None))
+    monkeypatch.setattr(fp, "THEMES", themes)
+    after = fp._place_props(0, walls)
+    for region in (2, 3, 4):
+        assert [p for p in before if p.region == region] == [p for p in after if p.region == region]
+    assert [p for p in before if p.region == 1] != [p for p in after if p.region == 1]
+
+
 def test_four_regions_at_least_20m_square_and_themed():
     plan = fp.build_plan(0)
     assert [r.index for r in plan.regions] == [1, 2, 3, 4]

@@ -10,7 +10,8 @@ which labels every state the student visits. Each round:
    jobs; `lstm_ppo/curriculum.py`) driven by a per-step mixture, the expert with probability beta and
    the student otherwise (round 0: the expert alone; then `betas`, then 0), plus `check_episodes`
    driven by the student alone; every step is labelled by the expert, and all rounds are kept;
-2. fit: `epochs_per_round` passes of behaviour cloning over the whole pool, whole episodes from a
+2. fit: `epochs_per_round` passes of behaviour cloning over the whole pool (at most
+   `fit_samples_per_round` steps, so a round's cost stops growing with the pool), whole episodes from a
    zero LSTM state in `window`-step truncated-backprop windows, MSE between the student's squashed
    mean action and the label in normalised action units;
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
@@ -53,14 +54,15 @@ class DaggerConfig:
     episodes_per_round: int = 120  # later rounds: mixed control
     check_episodes: int = 50  # student-driven, training curriculum, labelled and kept
     betas: tuple[float, ...] = (0.5, 0.25)  # expert share of steps in rounds 1, 2, ...; 0 afterwards
-    epochs_per_round: int = 3
+    epochs_per_round: int = 3  # passes over the pool per round, up to fit_samples_per_round steps
+    fit_samples_per_round: int = 150_000
     batch_episodes: int = 16
     window: int = 32
     lr: float = 5e-4
     max_grad_norm: float = 1.0
     validation_episodes: int = 50
-    patience: int = 5  # rounds without a better validation success before stopping
-    stop_at: float = 1.0  # validation success that ends training
+    patience: int = 4  # rounds without a better validation success before stopping
+    stop_at: float = 0.98  # validation success that ends training (after min_rounds)
     min_rounds: int = 8
     workers: int = 2
     channel_share: float = 0.25
@@ -169,43 +171,52 @@ def normalised(action: torch.Tensor) -> torch.Tensor:
     return (action - _LOW) / _SPAN - 1
 
 
+def _batches(pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> list[list[int]]:
+    """Episode batches for one round's fitting: up to `fit_samples_per_round` steps drawn from the
+    whole pool in `epochs_per_round` shuffled passes, grouped by length so that little is padding."""
+    order = np.concatenate([rng.permutation(len(pool)) for _ in range(cfg.epochs_per_round)])
+    lengths = np.array([len(pool[i]["label"]) for i in order])
+    keep = int(np.searchsorted(np.cumsum(lengths), cfg.fit_samples_per_round)) + 1
+    order = order[:keep]
+    # sort within blocks of 8 batches: similar lengths together, the order across blocks still random
+    block = 8 * cfg.batch_episodes
+    batches = []
+    for b0 in range(0, len(order), block):
+        part = sorted(order[b0:b0 + block], key=lambda i: len(pool[i]["label"]))
+        batches += [part[i:i + cfg.batch_episodes] for i in range(0, len(part), cfg.batch_episodes)]
+    return [batches[i] for i in rng.permutation(len(batches))]
+
+
 def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> float:
-    """`epochs_per_round` passes over the pool; returns the mean per-step loss of the last pass."""
+    """Behaviour cloning on the pool; returns the mean per-step loss."""
     net.train()
     losses: list[float] = []
-    for _epoch in range(cfg.epochs_per_round):
-        losses = []
-        order = rng.permutation(len(pool))
-        for b0 in range(0, len(order), cfg.batch_episodes):
-            batch = [pool[i] for i in order[b0:b0 + cfg.batch_episodes]]
-            length = max(len(e["label"]) for e in batch)
-            mask = torch.zeros(length, len(batch))
-            for j, e in enumerate(batch):
-                mask[:len(e["label"]), j] = 1
-
-            def padded(key, batch=batch, length=length):
-                out = np.zeros((length, len(batch), *batch[0][key].shape[1:]), batch[0][key].dtype)
-                for j, e in enumerate(batch):
-                    out[:len(e[key]), j] = e[key]
-                return out
-
-            obs = {k: padded(k) for k in OBS_KEYS}
-            labels = normalised(torch.as_tensor(padded("label")))
-            state = net.initial_state(len(batch))
-            no_reset = torch.zeros(cfg.window, len(batch), dtype=torch.bool)
-            for t0 in range(0, length, cfg.window):
-                t1 = min(length, t0 + cfg.window)
-                x = preprocess({k: v[t0:t1] for k, v in obs.items()})
-                feat, state = net.unroll(x, no_reset[:t1 - t0], state)
-                pred = torch.tanh(net.mean(feat))
-                m = mask[t0:t1]
-                loss = (((pred - labels[t0:t1]) ** 2).sum(-1) * m).sum() / m.sum().clamp(min=1)
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
-                opt.step()
-                state = (state[0].detach(), state[1].detach())
-                losses.append(loss.item())
+    for idx in _batches(pool, cfg, rng):
+        batch = [pool[i] for i in idx]
+        length = max(len(e["label"]) for e in batch)
+        valid = torch.zeros(length, len(batch), dtype=torch.bool)
+        for j, e in enumerate(batch):
+            valid[:len(e["label"]), j] = True
+        state = net.initial_state(len(batch))
+        for t0 in range(0, length, cfg.window):
+            t1 = min(length, t0 + cfg.window)
+            m = valid[t0:t1]
+            # only real steps go through the CNNs; padding is zeros in front of the LSTM
+            rows = [(t, j) for j, e in enumerate(batch) for t in range(t0, min(t1, len(e["label"])))]
+            x = preprocess({k: np.stack([batch[j][k][t] for t, j in rows]) for k in OBS_KEYS})
+            j_idx, t_idx = m.T.nonzero(as_tuple=True)  # episode-major, the order of `rows`
+            emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
+            emb[t_idx, j_idx] = net.embed(x)
+            feat, state = net.lstm(emb, state)
+            pred = torch.tanh(net.mean(feat[t_idx, j_idx]))
+            labels = normalised(torch.as_tensor(np.stack([batch[j]["label"][t] for t, j in rows])))
+            loss = ((pred - labels) ** 2).sum(-1).mean()
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+            opt.step()
+            state = (state[0].detach(), state[1].detach())
+            losses.append(loss.item())
     net.eval()
     return float(np.mean(losses)) if losses else float("nan")
 

@@ -120,6 +120,8 @@ class DistributedLSTMPPOAgent(Agent):
 
     version = "2"
     localized = True
+    default_models = MODELS_DIR  # region<N>.pt of a recipe; its region_classifier.pt beside the agent
+    default_classifier = DEFAULT_CLASSIFIER
 
     def __init__(self, models: str | None = None, region_source: str = "classifier", classifier: str | None = None,
                  confirm_frames: int = 3, cooldown_steps: int = 15, near_channel_m: float = 3.0,
@@ -128,13 +130,13 @@ class DistributedLSTMPPOAgent(Agent):
             raise AgentError(f"sample must be true or false, got {sample!r}")
         if region_source not in REGION_SOURCES:
             raise AgentError(f"region_source must be one of {list(REGION_SOURCES)}, got {region_source!r}")
-        self.nets = load_region_models(models)
+        self.nets = load_region_models(models or self.default_models)
         self.region_source = region_source
         self.classifier = None
         if region_source == "classifier":
             from factorynav.baselines.distributed import region_classifier
 
-            path = Path(classifier) if classifier else DEFAULT_CLASSIFIER
+            path = Path(classifier) if classifier else self.default_classifier
             try:
                 self.classifier = region_classifier.load(path, self.nets)
             except (FileNotFoundError, ValueError) as e:
@@ -205,7 +207,7 @@ class DistributedLSTMPPOAgent(Agent):
 
     def act(self, observation, privileged=None):
         if not isinstance(privileged, Localization):
-            raise AgentError("distributed_lstm_ppo is a localized agent: it needs a Localization (pose and target) "
+            raise AgentError(f"{self.name} is a localized agent: it needs a Localization (pose and target) "
                              "with every observation; run it through the benchmark's evaluator")
         pose, target = privileged.pose, privileged.target
         recognised = self.recognise(observation, pose)

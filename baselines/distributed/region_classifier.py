@@ -121,7 +121,7 @@ def save(clf: RegionClassifier, nets, report: dict, path: Path) -> None:
 def load(path: Path, nets) -> RegionClassifier:
     if not Path(path).is_file():
         raise FileNotFoundError(f"region classifier not found: {path}")
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    ck = torch.load(path, map_location="cpu", weights_only=True)  # data, never code
     if not isinstance(ck, dict) or "model" not in ck:
         raise ValueError(f"{path} is not a FactoryNav region classifier")
     if ck["fingerprint"] != model_fingerprint(nets):
@@ -149,15 +149,15 @@ def main(argv=None) -> None:
     if args.cmd == "collect":
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        for split, n in (("train", args.train_episodes), ("heldout", args.test_episodes)):
+        for split, n in (("train", args.train_episodes), ("validation", args.test_episodes)):
             np.savez_compressed(out / f"{split}.npz", **collect_frames(split, n))
             print(f"{split}: {n} episodes -> {out / f'{split}.npz'}", flush=True)
     else:
         from factorynav.baselines.distributed.agent import DEFAULT_CLASSIFIER, load_region_models
 
         nets = load_region_models(args.models)
-        frames = {k: dict(np.load(Path(args.frames) / f"{k}.npz")) for k in ("train", "heldout")}
-        clf, report = fit(nets, frames["train"], frames["heldout"])
+        frames = {k: dict(np.load(Path(args.frames) / f"{k}.npz")) for k in ("train", "validation")}
+        clf, report = fit(nets, frames["train"], frames["validation"])
         out = Path(args.out) if args.out else DEFAULT_CLASSIFIER
         save(clf, nets, report, out)
         print(json.dumps(report, indent=1))

@@ -18,11 +18,11 @@ from factorynav.benchmark.agents import Agent, AgentError, register_agent
 MODELS_DIR = Path(__file__).parent / "models"
 
 
-def shipped_checkpoint(region: int) -> Path:
-    path = MODELS_DIR / f"region{region}.pt"
+def shipped_checkpoint(region: int, models_dir: Path = MODELS_DIR) -> Path:
+    path = models_dir / f"region{region}.pt"
     if not path.is_file():
-        shipped = sorted(p.name for p in MODELS_DIR.glob("region*.pt"))
-        raise AgentError(f"no shipped lstm_ppo model for region {region} ({path}); shipped: {shipped}")
+        shipped = sorted(p.name for p in models_dir.glob("region*.pt"))
+        raise AgentError(f"no shipped model for region {region} ({path}); shipped: {shipped}")
     return path
 
 
@@ -44,6 +44,7 @@ class LSTMPPOAgent(Agent):
     """The paper's local region model (CNN + stacked LSTM + PPO); the shipped one per region, or a checkpoint."""
 
     version = "1"
+    models_dir = MODELS_DIR  # where bind_task finds region<N>.pt; a recipe's agent names its own
 
     def __init__(self, checkpoint: str | None = None, sample: bool = False):
         if not isinstance(sample, bool):
@@ -68,9 +69,9 @@ class LSTMPPOAgent(Agent):
 
         region = TASKS[task_id].region if task_id in TASKS else None
         if region is None:
-            raise AgentError(f"lstm_ppo is a local region model: on {task_id} give checkpoint=PATH, "
-                             "or evaluate distributed_lstm_ppo, which hands over between the region models")
-        self.net, self._hash = load_network(shipped_checkpoint(region))
+            raise AgentError(f"{self.name} is a local region model: on {task_id} give checkpoint=PATH, "
+                             "or evaluate a distributed agent, which hands over between the region models")
+        self.net, self._hash = load_network(shipped_checkpoint(region, self.models_dir))
         self.reset()
 
     @property
@@ -84,7 +85,7 @@ class LSTMPPOAgent(Agent):
 
     def _require_model(self):
         if self.net is None:
-            raise AgentError("lstm_ppo has no model yet: give checkpoint=PATH, or evaluate it on a region task")
+            raise AgentError(f"{self.name} has no model yet: give checkpoint=PATH, or evaluate it on a region task")
 
     def act(self, observation, privileged=None):
         self._require_model()

@@ -1,0 +1,34 @@
+"""The agents that run the DAgger recipe's models: the same network and observation as `lstm_ppo`,
+other weights (`models/region<N>.pt`, see `models/README.md`).
+
+* `lstm_dagger`: on a region task, that region's shipped DAgger model (or any `checkpoint=PATH`);
+* `distributed_lstm_dagger` ‡: the paper's distributed agent driving the four DAgger models, with a
+  region classifier fitted on their embeddings (`models/region_classifier.pt`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from factorynav.baselines.distributed.agent import DistributedLSTMPPOAgent
+from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
+from factorynav.benchmark.agents import register_agent
+
+DAGGER_MODELS_DIR = Path(__file__).parent / "models"
+
+
+@register_agent("lstm_dagger")
+class LSTMDaggerAgent(LSTMPPOAgent):
+    """The Fig. 1 network trained by DAgger from the privileged cost-to-go expert (vision only at test time)."""
+
+    version = "1"
+    models_dir = DAGGER_MODELS_DIR
+
+
+@register_agent("distributed_lstm_dagger")
+class DistributedLSTMDaggerAgent(DistributedLSTMPPOAgent):
+    """The distributed agent (recognition, channel-graph route, hand-over) on the four DAgger region models."""
+
+    version = "1"
+    default_models = DAGGER_MODELS_DIR
+    default_classifier = DAGGER_MODELS_DIR / "region_classifier.pt"

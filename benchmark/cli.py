@@ -9,7 +9,8 @@
     factorynav agents                        the registered agents (built-in, decorated, plug-ins)
     factorynav evaluate --agent A --task T   evaluate one agent on one task and split (resumable)
     factorynav benchmark --agent A           evaluate on all five tasks and both splits
-    factorynav validate FILE...              check results files against the schema and episodes
+    factorynav validate FILE...              check results files against the schema, episodes and task
+    factorynav verify FILE                   re-run a sample of a results file's episodes and compare
     factorynav leaderboard                   rebuild tables, figures and LEADERBOARD.md from results
 
 Every command answers bad input with one line naming what was wrong and what is accepted.
@@ -19,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 
@@ -152,10 +155,43 @@ def cmd_agents(args) -> None:
             print(f"  {e.name:24s} {'':7s} {e.source:22s} cannot be loaded: {err}")
 
 
+def _writable_dir(d: Path, flag: str, target: Path | None = None) -> None:
+    """One line, before any work, for an output folder that cannot be made or written."""
+    shown = target or d
+    anc = d
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if anc.exists() and not anc.is_dir():
+        raise CliError(f"{flag} {shown}: {anc} is a file, not a folder")
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=d):
+            pass
+    except OSError as e:
+        raise CliError(f"{flag} {shown}: cannot write in {d}: {e.strerror or e}") from None
+
+
+def _writable_file(path: Path, flag: str) -> None:
+    if path.is_dir():
+        raise CliError(f"{flag} {path} is a folder; give a file path, e.g. {path / 'results.jsonl'}")
+    _writable_dir(path.parent, flag, target=path)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise CliError(f"{flag} {path}: the file is not writable")
+
+
+def _time_limit(value: float | None) -> float | None:
+    if value is None or value == 0:
+        return None
+    if not value > 0:
+        raise CliError(f"--episode-time-limit must be positive seconds (0: no limit), got {value}")
+    return float(value)
+
+
 def _eval_config(args, task: str, split: str, out: str | None):
     from factorynav.benchmark.evaluate import EvalConfig
 
     return EvalConfig(agent=args.agent, task=task, split=split, episodes=args.episodes, seed=args.seed,
+                      episode_time_limit_s=_time_limit(args.episode_time_limit),
                       workers=args.workers, ray_address=args.ray_address, out=out, agent_kwargs=_parse_kwargs(args.agent_kwargs),
                       video_episodes=_parse_int_list(getattr(args, "video", None), "--video"),
                       video_dir=getattr(args, "video_dir", None), progress=not args.no_progress,
@@ -170,6 +206,7 @@ def cmd_evaluate(args) -> None:
     _check_choice(args.task, _task_ids(), "task")
     _check_choice(args.split, list(ep.SPLITS), "split")
     cfg = _eval_config(args, args.task, args.split, args.out)
+    _writable_file(cfg.results_path(), "--out")
     summary = evaluate(cfg)
     print(f"{args.agent} on {args.task}/{args.split}: {format_summary(summary)}")
     print(f"results: {cfg.results_path()}")
@@ -186,6 +223,7 @@ def cmd_benchmark(args) -> None:
         _check_choice(t, _task_ids(), "task")
     for s in splits:
         _check_choice(s, list(ep.SPLITS), "split")
+    _writable_dir(Path(args.results_dir), "--results-dir")
     for split in splits:
         for task in tasks:
             name = args.agent.replace(":", "_").replace("/", "_")
@@ -201,13 +239,39 @@ def cmd_validate(args) -> None:
     for path in args.files:
         try:
             run = validate_file(path, require_complete=args.complete)
-            print(f"ok       {path}  ({run.header['agent']['name']}, {run.header['task']}/{run.header['split']}, "
-                  f"{len(run.records)} episodes)")
+            what = (f"({run.header['agent']['name']}, {run.header['task']}/{run.header['split']}, "
+                    f"{len(run.records)} episodes)")
+            if run.torn_tail:  # only without --complete, which rejects it
+                print(f"partial  {path}  {what}; its last line is cut off ({run.torn_tail} bytes without a newline): "
+                      "an interrupted run, not a leaderboard entry until resumed")
+            else:
+                print(f"ok       {path}  {what}")
         except ResultsError as e:
             bad += 1
             print(f"rejected {e}", file=sys.stderr)
     if bad:
         raise CliError(f"{bad} of {len(args.files)} results files rejected")
+
+
+def cmd_verify(args) -> None:
+    from factorynav.leaderboard.verify import verify_file
+
+    if not args.all and args.episodes < 1:
+        raise CliError(f"--episodes must be at least 1, got {args.episodes}")
+
+    def show(check):
+        print(f"  {'ok' if check.ok else 'MISMATCH':9s} {check.episode_id} (episode {check.episode_index})"
+              + ("" if check.ok else ": " + "; ".join(check.diffs)), flush=True)
+
+    print(f"verifying {args.file}: re-running "
+          + ("every episode" if args.all else f"a sample of {args.episodes} episodes (sample seed {args.seed})"), flush=True)
+    report = verify_file(args.file, episodes=None if args.all else args.episodes, seed=args.seed,
+                         time_limit_s=_time_limit(args.episode_time_limit), on_episode=show)
+    n, bad = len(report.checks), len(report.mismatches)
+    if bad:
+        raise CliError(f"{bad} of {n} re-run episodes differ from {args.file}: not verified")
+    print(f"verified: {n} of {report.episodes_in_file} episodes re-run by {report.agent} on "
+          f"{report.task}/{report.split} match the file")
 
 
 def cmd_leaderboard(args) -> None:
@@ -235,7 +299,8 @@ def cmd_reproduce(args) -> None:
 
     if args.workers < 1:
         raise CliError(f"--workers must be at least 1, got {args.workers}")
-    report = reproduce(ReproduceConfig(out=args.out, quick=args.quick, workers=args.workers, seed=args.seed,
+    report = reproduce(ReproduceConfig(out=args.out, quick=args.quick, ablations=args.ablations,
+                                       workers=args.workers, seed=args.seed,
                                        ray_address=args.ray_address, wandb_mode=args.wandb_mode,
                                        wandb_project=args.wandb_project, wandb_entity=args.wandb_entity,
                                        progress=not args.no_progress))
@@ -272,7 +337,14 @@ def _add_eval_args(s) -> None:
     s.add_argument("--ray-address", default=None,
                    help="shard the episodes over Ray actors instead: local, auto, or ray://host:port")
     s.add_argument("--no-progress", action="store_true")
+    _add_time_limit_arg(s)
     _add_wandb_args(s)
+
+
+def _add_time_limit_arg(s) -> None:
+    s.add_argument("--episode-time-limit", type=float, default=600.0, metavar="SECONDS",
+                   help="wall-clock limit per episode; past it the episode fails with the error recorded "
+                        "(default 600; 0: no limit)")
 
 
 def _add_wandb_args(s) -> None:
@@ -342,9 +414,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--complete", action="store_true", help="also require every episode of the split")
     s.set_defaults(func=cmd_validate)
 
+    s = sub.add_parser("verify", help="re-run the agent of a results file on a sample of its episodes and compare")
+    s.add_argument("file")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--episodes", type=int, default=10, help="how many of the file's episodes (default 10)")
+    g.add_argument("--all", action="store_true", help="every episode in the file")
+    s.add_argument("--seed", type=int, default=0, help="seed of the sample (the evaluation seed is the file's own)")
+    _add_time_limit_arg(s)
+    s.set_defaults(func=cmd_verify)
+
     s = sub.add_parser("reproduce", help="evaluate the shipped models on every task and split: Table I, figures, wandb")
     s.add_argument("--out", default="outputs/reproduce")
     s.add_argument("--quick", action="store_true", help="only the first episodes of each cell (CI)")
+    s.add_argument("--ablations", action="store_true",
+                   help="also re-evaluate the ablation rows (paper-recipe distributed agent, global model); "
+                        "without it their shipped results files stand in the tables")
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--ray-address", default=None, help="shard the episodes over Ray: local, auto, or ray://host:port")
@@ -385,13 +469,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"factorynav {args.command}: error: unknown --wandb-mode {args.wandb_mode!r}; "
               "accepted: offline, online, disabled", file=sys.stderr)
         return 2
+    from factorynav.benchmark.evaluate import EvaluationError
+
     try:
         args.func(args)
-    except (CliError, EpisodeFileError, ValueError, KeyError, FileNotFoundError) as e:
-        msg = e.args[0] if e.args else str(e)
-        print(f"factorynav {args.command}: error: {msg}", file=sys.stderr)
+    except (CliError, EpisodeFileError, ValueError, KeyError, OSError, EvaluationError) as e:
+        print(f"factorynav {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     return 0
+
+
+def _one_line(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.strerror:  # the system's own: "[Errno 30] ..." -> "Read-only file system: PATH"
+        return f"{e.strerror}: {e.filename}" if e.filename else e.strerror
+    msg = str(e.args[0]) if e.args else str(e)
+    if isinstance(e, KeyError) and " " not in msg:
+        msg = f"missing key {msg!r}"
+    return msg.strip().splitlines()[0] if msg.strip() else type(e).__name__
 
 
 if __name__ == "__main__":

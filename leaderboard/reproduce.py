@@ -27,14 +27,19 @@ from pathlib import Path
 from factorynav.tasks import episodes as ep
 
 SHIPPED_RESULTS = Path(__file__).parent / "results"
-SHIPPED_BASELINES = ("oracle", "reactive", "random")
-GLOBAL_MODEL = Path(__file__).resolve().parent.parent / "baselines" / "lstm_ppo" / "models" / "global.pt"
+SHIPPED_BASELINES = ("oracle", "expert", "reactive", "random")
+BASELINES_DIR = Path(__file__).resolve().parent.parent / "baselines"
+GLOBAL_MODEL = BASELINES_DIR / "lstm_ppo" / "models" / "global.pt"
+# Each learned recipe: (results folder of its region agent, the agent, its shipped models' folder).
+RECIPES = (("lstm_ppo", "lstm_ppo", BASELINES_DIR / "lstm_ppo" / "models"),
+           ("lstm_dagger", "lstm_dagger", BASELINES_DIR / "dagger" / "models"))
 
 
 @dataclass
 class ReproduceConfig:
     out: str = "outputs/reproduce"
     quick: bool = False
+    ablations: bool = False  # also re-evaluate the ablation rows (else their shipped results are used)
     workers: int = 2
     seed: int = 0
     ray_address: str | None = None
@@ -44,14 +49,49 @@ class ReproduceConfig:
     progress: bool = True
 
 
-def evaluation_plan(global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, dict, list[str]]]:
-    """(results folder, agent, agent kwargs, tasks) for every model that ships."""
-    regions = [ep.task_id_for_region(i) for i in (1, 2, 3, 4)]
-    plan = [("lstm_ppo", "lstm_ppo", {}, regions),
-            ("distributed_lstm_ppo", "distributed_lstm_ppo", {}, [ep.FULL_TASK_ID])]
-    if global_model.is_file():
+def shipped_regions(models_dir: Path) -> list[int]:
+    return [r for r in (1, 2, 3, 4) if (models_dir / f"region{r}.pt").is_file()]
+
+
+def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, dict, list[str]]]:
+    """(results folder, agent, agent kwargs, tasks) for every shipped model to evaluate: each recipe's
+    region models, and the distributed agent on the strongest recipe whose four models all ship; with
+    `ablations`, also the other distributed agents and the equal-budget global model."""
+    plan, distributed = [], []
+    for folder, agent, models in RECIPES:
+        regions = shipped_regions(models)
+        if regions:
+            plan.append((folder, agent, {}, [ep.task_id_for_region(r) for r in regions]))
+        if len(regions) == 4 and (agent == "lstm_ppo" or (models / "region_classifier.pt").is_file()):
+            distributed.append((f"distributed_{folder}", f"distributed_{agent}", {}, [ep.FULL_TASK_ID]))
+    plan += distributed[-1:] if not ablations else distributed
+    if ablations and global_model.is_file():
         plan.append(("global_lstm_ppo", "lstm_ppo", {"checkpoint": str(global_model)}, [ep.FULL_TASK_ID]))
     return plan
+
+
+def recipe_table(runs: dict) -> tuple[list[str], list[list[str]]]:
+    """Recipe x region: held-out success and SPL, and what the models cost (env steps, expert labels,
+    wall time), from the shipped models' meta.json and the results."""
+    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps, cumulative_wall_s
+    from factorynav.benchmark import metrics
+
+    rows = []
+    for _folder, agent, models in RECIPES:
+        for r in shipped_regions(models):
+            meta_path = models / f"region{r}" / "meta.json"
+            meta = json.loads(meta_path.read_text()) if meta_path.is_file() else None
+            recs = runs.get((agent, "heldout", ep.task_id_for_region(r)))
+            rows.append([agent, f"region {r}",
+                         "—" if not recs else f"{100 * metrics.success_rate(recs):.1f} %",
+                         "—" if not recs else f"{metrics.spl(recs):.3f}",
+                         "—" if not recs else f"{100 * metrics.collision_rate(recs):.1f} %",
+                         "—" if meta is None else f"{cumulative_env_steps(meta):,}",
+                         "—" if meta is None else f"{meta.get('expert_labels_total', 0):,}",
+                         "—" if meta is None else f"{cumulative_wall_s(meta) / 60:.0f} min"])
+    head = ["recipe", "region", "held-out success", "held-out SPL", "collisions", "env steps", "expert labels",
+            "training wall time"]
+    return head, rows
 
 
 def ablation_table(runs: dict, models_dir: Path = GLOBAL_MODEL.parent) -> tuple[list[str], list[list[str]]] | None:
@@ -91,7 +131,7 @@ def route_episode(results_path: Path) -> int:
     return max(sorted(wins), key=lambda i: len(eps[i]["channels_crossed"]))
 
 
-def _route_figure(out: Path, seed: int, index: int) -> Path:
+def _route_figure(out: Path, seed: int, index: int, agent_name: str) -> Path:
     """Drive the distributed agent through one held-out full-map episode and draw it."""
     from factorynav.benchmark.agents import build_agent
     from factorynav.benchmark.evaluate import localization
@@ -100,7 +140,7 @@ def _route_figure(out: Path, seed: int, index: int) -> Path:
 
     eps = ep.episodes_for(ep.FULL_TASK_ID, "heldout")
     env = make_env(ep.FULL_TASK_ID, split="heldout")
-    agent = build_agent("distributed_lstm_ppo")
+    agent = build_agent(agent_name)
     try:
         obs, info = env.reset(seed=seed + index, options={"episode_index": index})
         agent.reset(seed=seed + index)
@@ -114,7 +154,7 @@ def _route_figure(out: Path, seed: int, index: int) -> Path:
         env.close()
     outcome = "success" if info["success"] else "collision" if info["collision"] else "timeout"
     return route_picture(path, agent.events, eps[index], out,
-                         title=f"distributed_lstm_ppo, {eps[index]['episode_id']}: {outcome} (cf. paper Fig. 7)")
+                         title=f"{agent_name}, {eps[index]['episode_id']}: {outcome} (cf. paper Fig. 7)")
 
 
 def reproduce(cfg: ReproduceConfig) -> dict:
@@ -124,8 +164,9 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     out = Path(cfg.out)
     t0 = time.perf_counter()
     timings, new_files = {}, []
-    for folder, agent, kwargs, tasks in evaluation_plan():
-        for split in ep.SPLITS:
+    plan = evaluation_plan(cfg.ablations)
+    for folder, agent, kwargs, tasks in plan:
+        for split in ep.SCORED_SPLITS:
             for task in tasks:
                 n = len(ep.episodes_for(task, split))
                 path = out / "results" / folder / f"{task}-{split}-seed{cfg.seed}.jsonl"
@@ -137,23 +178,32 @@ def reproduce(cfg: ReproduceConfig) -> dict:
                 timings[f"{folder} {task} {split}"] = round(time.perf_counter() - t, 1)
                 new_files.append(path)
                 print(f"{folder:22s} {task:24s} {split:8s} {format_summary(summary)}", flush=True)
-    shipped = [p for name in SHIPPED_BASELINES for p in sorted((SHIPPED_RESULTS / name).glob("*.jsonl"))]
+    # rows not re-evaluated here come from the shipped results files
+    evaluated = {folder for folder, *_ in plan}
+    shipped = [p for d in sorted(SHIPPED_RESULTS.iterdir()) if d.is_dir() and d.name not in evaluated
+               for p in sorted(d.glob("*.jsonl"))] if SHIPPED_RESULTS.is_dir() else []
     built = tables.build(shipped + new_files, out, require_complete=not cfg.quick)
     # every shipped model's log, the global ablation's (if it ships) after the four regions
     model_dirs = sorted((p for p in GLOBAL_MODEL.parent.iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
     logs = {d.name: figures.read_training_log(d) for d in model_dirs if (d / "episodes.jsonl").is_file()}
     artefacts = list(built["written"])
+    extra = {"recipes": (recipe_table(built["runs"]), "Learned recipes per region: success and cost")}
     ablation = ablation_table(built["runs"])
     if ablation:
-        for ext, text in (("md", tables.to_markdown(*ablation)), ("csv", tables.to_csv(*ablation)),
-                          ("tex", tables.to_latex(*ablation, "Equal-budget ablation: distributed vs one global model"))):
-            path = out / "tables" / f"ablation_equal_budget.{ext}"
+        extra["ablation_equal_budget"] = (ablation, "Equal-budget ablation: distributed vs one global model")
+    for stem, (tab, caption) in extra.items():
+        for ext, text in (("md", tables.to_markdown(*tab)), ("csv", tables.to_csv(*tab)),
+                          ("tex", tables.to_latex(*tab, caption))):
+            path = out / "tables" / f"{stem}.{ext}"
             path.write_text(text)
             artefacts.append(str(path))
     if logs:
         artefacts += [str(p) for p in figures.training_curves(logs, out / "figures")]
-    picked = route_episode(out / "results" / "distributed_lstm_ppo" / f"{ep.FULL_TASK_ID}-heldout-seed{cfg.seed}.jsonl")
-    artefacts.append(str(_route_figure(out / "figures" / "route_full_map.png", cfg.seed, picked)))
+    distributed = [(folder, agent) for folder, agent, _kw, tasks in plan if agent.startswith("distributed_")]
+    if distributed:  # the route of the strongest distributed agent evaluated here
+        folder, agent = distributed[-1]
+        picked = route_episode(out / "results" / folder / f"{ep.FULL_TASK_ID}-heldout-seed{cfg.seed}.jsonl")
+        artefacts.append(str(_route_figure(out / "figures" / "route_full_map.png", cfg.seed, picked, agent)))
     run_id = None
     if cfg.wandb_mode != "disabled":
         from factorynav.leaderboard.wandb_log import log_comparison

@@ -121,8 +121,9 @@ def test_occupancy_blocks_walls_and_props(occupancy):
     assert not occupancy.is_free(conveyor.x, conveyor.y)
 
 
-def test_geodesic_is_at_least_euclidean_and_paths_are_free(occupancy):
-    a, b = (-20.0, 20.0), (20.0, -20.0)
+def test_geodesic_is_at_least_euclidean_and_paths_are_free(occupancy, episodes_payload):
+    # two far-apart start positions (free by construction): region 1 to region 3
+    a, b = (tuple(episodes_payload["starts"][r][0][:2]) for r in ("1", "3"))
     path = occupancy.shortest_path(a, b)
     assert path[0] == a and path[-1] == b
     assert path_length(path) >= math.dist(a, b)

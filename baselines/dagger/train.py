@@ -187,38 +187,54 @@ def _batches(pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> l
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
+def _windows(net: LocalRegionNet, batch: list[dict], window: int):
+    """Yield (squashed mean actions, normalised labels) of every real step, `window` steps at a time,
+    whole episodes from a zero LSTM state; the state is carried (detached) across windows."""
+    length = max(len(e["label"]) for e in batch)
+    valid = torch.zeros(length, len(batch), dtype=torch.bool)
+    for j, e in enumerate(batch):
+        valid[:len(e["label"]), j] = True
+    state = net.initial_state(len(batch))
+    for t0 in range(0, length, window):
+        t1 = min(length, t0 + window)
+        # only real steps go through the CNNs; padding is zeros in front of the LSTM
+        rows = [(t, j) for j, e in enumerate(batch) for t in range(t0, min(t1, len(e["label"])))]
+        x = preprocess({k: np.stack([batch[j][k][t] for t, j in rows]) for k in OBS_KEYS})
+        j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `rows`
+        emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
+        emb[t_idx, j_idx] = net.embed(x)
+        feat, state = net.lstm(emb, state)
+        yield (torch.tanh(net.mean(feat[t_idx, j_idx])),
+               normalised(torch.as_tensor(np.stack([batch[j]["label"][t] for t, j in rows]))))
+        state = (state[0].detach(), state[1].detach())
+
+
 def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> float:
-    """Behaviour cloning on the pool; returns the mean per-step loss."""
+    """Behaviour cloning on the pool; returns the mean per-window loss."""
     net.train()
     losses: list[float] = []
     for idx in _batches(pool, cfg, rng):
-        batch = [pool[i] for i in idx]
-        length = max(len(e["label"]) for e in batch)
-        valid = torch.zeros(length, len(batch), dtype=torch.bool)
-        for j, e in enumerate(batch):
-            valid[:len(e["label"]), j] = True
-        state = net.initial_state(len(batch))
-        for t0 in range(0, length, cfg.window):
-            t1 = min(length, t0 + cfg.window)
-            m = valid[t0:t1]
-            # only real steps go through the CNNs; padding is zeros in front of the LSTM
-            rows = [(t, j) for j, e in enumerate(batch) for t in range(t0, min(t1, len(e["label"])))]
-            x = preprocess({k: np.stack([batch[j][k][t] for t, j in rows]) for k in OBS_KEYS})
-            j_idx, t_idx = m.T.nonzero(as_tuple=True)  # episode-major, the order of `rows`
-            emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
-            emb[t_idx, j_idx] = net.embed(x)
-            feat, state = net.lstm(emb, state)
-            pred = torch.tanh(net.mean(feat[t_idx, j_idx]))
-            labels = normalised(torch.as_tensor(np.stack([batch[j]["label"][t] for t, j in rows])))
+        for pred, labels in _windows(net, [pool[i] for i in idx], cfg.window):
             loss = ((pred - labels) ** 2).sum(-1).mean()
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
             opt.step()
-            state = (state[0].detach(), state[1].detach())
             losses.append(loss.item())
     net.eval()
     return float(np.mean(losses)) if losses else float("nan")
+
+
+def disagreement(net: LocalRegionNet, episodes: list[dict], cfg: DaggerConfig) -> float:
+    """Mean squared student-expert difference (normalised units) over every step of `episodes`:
+    measured on a round's new data before fitting, it is DAgger's progress signal."""
+    total, n = 0.0, 0
+    with torch.no_grad():
+        for b0 in range(0, len(episodes), cfg.batch_episodes):
+            for pred, labels in _windows(net, episodes[b0:b0 + cfg.batch_episodes], cfg.window):
+                total += float(((pred - labels) ** 2).sum(-1).sum())
+                n += len(labels)
+    return total / max(n, 1)
 
 
 # --- checkpoints -------------------------------------------------------------------------------
@@ -307,6 +323,7 @@ def train(cfg: DaggerConfig) -> dict:
             t_collect = time.perf_counter() - t0
             _save_round(run_dir / "data" / f"round_{r:02d}.npz", episodes)
             pool += [e["arrays"] for e in episodes]
+            before = disagreement(net, [e["arrays"] for e in episodes], cfg)
             # 2. fit
             t1 = time.perf_counter()
             loss = fit(net, opt, pool, cfg, rng)
@@ -330,7 +347,7 @@ def train(cfg: DaggerConfig) -> dict:
                 state["rounds_since_best"] += 1
             row = dict(round=r + 1, beta=beta, episodes=len(episodes), env_steps=state["env_steps"],
                        expert_labels=state["expert_steps"], pool_steps=int(sum(len(e["label"]) for e in pool)),
-                       loss=loss, validation_success=val,
+                       disagreement_before_fit=before, loss=loss, validation_success=val,
                        check_success=(float(np.mean([e["success"] for e in checks])) if checks else None),
                        check_collision=(float(np.mean([e["collision"] for e in checks])) if checks else None),
                        mixed_success=float(np.mean([e["success"] for e in episodes if not e["check"]])),
@@ -351,6 +368,40 @@ def train(cfg: DaggerConfig) -> dict:
     if wb:
         wb.finish()
     return state
+
+
+def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
+    """Copy a finished run's best model (weights, config, counters; no optimizer) to
+    `models_dir/region<N>.pt`, its log and a meta.json (command, steps, expert labels, wall time)."""
+    from factorynav.baselines.dagger.agent import DAGGER_MODELS_DIR
+    from factorynav.baselines.lstm_ppo.train import load_checkpoint
+    from factorynav.leaderboard.results import code_revision
+    from factorynav.tasks.registration import TASKS
+
+    run_dir, models_dir = Path(run_dir), Path(models_dir or DAGGER_MODELS_DIR)
+    best, last = load_checkpoint(run_dir / "best.pt"), load_checkpoint(run_dir / "last.pt")
+    cfg = config_from_dict(best["config"])
+    region = TASKS[cfg.task].region
+    if region is None:
+        raise ValueError(f"{run_dir} trained {cfg.task}; only region models ship")
+    name = f"region{region}"
+    models_dir.mkdir(parents=True, exist_ok=True)
+    torch.save(dict(model=best["model"], config=best["config"], update=best["update"], state=best["state"],
+                    recipe="dagger"), models_dir / f"{name}.pt")
+    logs = models_dir / name
+    logs.mkdir(exist_ok=True)
+    (logs / "log.jsonl").write_text((run_dir / "log.jsonl").read_text())
+    st = last["state"]
+    options = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in best["config"].items()
+                       if k in ("task", "seed", "run_dir"))
+    meta = dict(recipe="dagger", task=cfg.task, seed=cfg.seed, command=f"python -m factorynav.baselines.dagger.train {options}",
+                code_revision=code_revision(), best_round=best["update"],
+                validation_success_at_best=best["state"]["best_validation"],
+                env_steps_at_best=best["state"]["env_steps"], env_steps_total=st["env_steps"],
+                expert_labels_total=st["expert_steps"], student_steps_total=st["student_steps"],
+                rounds_total=st["round"], wall_s_total=round(st["wall_s"], 1))
+    (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return meta
 
 
 def _default_episodes():
@@ -410,7 +461,15 @@ def main(argv=None) -> None:
             continue
         kind = int if f.name == "max_episode_steps" else str if default is None else type(default)
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.upper())
-    train(DaggerConfig(**vars(p.parse_args(argv))))
+    p.add_argument("--ship", action="store_true", help="after training, copy the best model into the shipped models")
+    p.add_argument("--ship-only", action="store_true", help="ship --run-dir's best model without training")
+    args = vars(p.parse_args(argv))
+    ship_after, ship_only = args.pop("ship"), args.pop("ship_only")
+    cfg = DaggerConfig(**args)
+    if not ship_only:
+        train(cfg)
+    if ship_after or ship_only:
+        print(json.dumps(ship(cfg.run_dir), indent=1))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,168 @@
+"""The teacher-student recipe: the cost-to-go expert, the DAgger fit, and a tiny end-to-end run."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from factorynav.baselines.dagger import train as dagger
+from factorynav.baselines.dagger.expert import CostToGoExpert
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
+from factorynav.baselines.oracle import ClearancePlanner
+from factorynav.tasks import episodes as ep
+
+
+@pytest.fixture(scope="module")
+def expert(occupancy):
+    return CostToGoExpert(occupancy)
+
+
+def _poses_along(episode, every_m=2.0):
+    """Poses on an episode's shortest path, facing along it."""
+    path = episode["shortest_path"]
+    out = []
+    for (ax, ay), (bx, by) in zip(path[:-1], path[1:]):
+        seg = math.dist((ax, ay), (bx, by))
+        yaw = math.atan2(by - ay, bx - ax)
+        for t in np.arange(0.5, seg, every_m):
+            out.append((ax + (bx - ax) * t / seg, ay + (by - ay) * t / seg, yaw))
+    return out
+
+
+def test_expert_heads_where_the_oracle_planner_goes(expert, occupancy):
+    """At poses on the way, the expert aims down the oracle's own replanned path, and closer to the target."""
+    planner = ClearancePlanner(occupancy)
+    agree, n = 0, 0
+    for e in ep.episodes_for("FactoryNav-Region1-v0", "train")[:12]:
+        field = expert.field(e["target"])
+        for x, y, _yaw in _poses_along(e)[:4]:
+            if occupancy.clearance_at(x, y) < 0.4:
+                continue
+            plan = planner.plan((x, y), e["target"])
+            # the oracle's direction: towards its path point 0.6 m ahead
+            acc, ref = 0.0, plan[-1]
+            for p, q in zip(plan[:-1], plan[1:]):
+                seg = math.dist(p, q)
+                if acc + seg >= 0.6:
+                    t = (0.6 - acc) / seg
+                    ref = (p[0] + (q[0] - p[0]) * t, p[1] + (q[1] - p[1]) * t)
+                    break
+                acc += seg
+            ax, ay = expert.aim_point(x, y, e["target"])
+            d_exp, d_ref = math.atan2(ay - y, ax - x), math.atan2(ref[1] - y, ref[0] - x)
+            diff = abs((d_exp - d_ref + math.pi) % (2 * math.pi) - math.pi)
+            agree += diff < math.radians(45)
+            n += 1
+            # the aim point is nearer the target in cost-to-go, and reachable in a straight line
+            assert field.dist[occupancy._flat((ax, ay))] < field.dist[occupancy._flat((x, y))]
+            assert occupancy.min_clearance_along((x, y), (ax, ay)) >= 0.3
+    assert n >= 30 and agree / n >= 0.9, (agree, n)
+
+
+def test_expert_labels_any_pose_fast(expert, occupancy):
+    e = ep.episodes_for("FactoryNav-Region2-v0", "train")[0]
+    expert.field(e["target"])  # one Dijkstra per target, then lookups
+    rng = np.random.default_rng(0)
+    x0, y0, x1, y1 = 1.0, 1.0, 23.0, 23.0
+    poses = [(rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-3, 3)) for _ in range(600)]
+    t = time.perf_counter()
+    actions = [expert.action(x, y, yaw, e["target"]) for x, y, yaw in poses]
+    rate = len(poses) / (time.perf_counter() - t)
+    assert rate >= 250, f"{rate:.0f} labels/s"
+    a = np.stack(actions)
+    assert a.shape == (600, 2) and np.isfinite(a).all()
+    assert (a[:, 0] >= 0).all() and (a[:, 0] <= 1).all() and (np.abs(a[:, 1]) <= 1.5).all()
+
+
+def _fake_episode(rng, n):
+    return dict(rgb=rng.integers(0, 255, (n, 48, 64, 3), dtype=np.uint8),
+                depth=rng.random((n, 24, 32, 1)).astype(np.float16),
+                target=rng.random((n, 2)).astype(np.float32), prev_velocity=rng.random((n, 2)).astype(np.float32),
+                prev_reward=rng.random((n, 1)).astype(np.float32), label=rng.random((n, 2)).astype(np.float32))
+
+
+def test_fit_windows_equal_one_unroll_of_each_episode():
+    """Batching, padding and truncated windows give the same per-step predictions as unrolling each
+    episode alone from a zero state (so the CNNs only see real steps and nothing leaks across rows)."""
+    rng = np.random.default_rng(0)
+    pool = [_fake_episode(rng, n) for n in (7, 40, 13, 29)]
+    net = LocalRegionNet().eval()
+    with torch.no_grad():
+        ref = []
+        for e in pool:
+            x = preprocess({k: e[k][:, None] for k in dagger.OBS_KEYS})
+            feat, _ = net.unroll(x, torch.zeros(len(e["label"]), 1, dtype=torch.bool), net.initial_state(1))
+            ref.append(torch.tanh(net.mean(feat[:, 0])))
+        got = torch.cat([p for p, _ in dagger._windows(net, pool, window=8)])
+    # windows are time-major across the batch; compare as sets of rows per episode
+    order = [(j, t) for t0 in range(0, 40, 8) for j, e in enumerate(pool) for t in range(t0, min(t0 + 8, len(e["label"])))]
+    by_episode = {j: [] for j in range(len(pool))}
+    for (j, _t), row in zip(order, got):
+        by_episode[j].append(row)
+    for j, e in enumerate(pool):
+        assert torch.allclose(torch.stack(by_episode[j]), ref[j], atol=1e-5)
+
+
+def test_fit_reduces_disagreement():
+    rng = np.random.default_rng(1)
+    pool = [_fake_episode(rng, int(n)) for n in rng.integers(10, 60, 12)]
+    for e in pool:  # a learnable label: the expert always says "0.75 m/s, turn left 0.6 rad/s"
+        e["label"] = np.tile(np.float32([0.75, 0.6]), (len(e["label"]), 1))
+    torch.manual_seed(0)
+    net = LocalRegionNet().eval()
+    cfg = dagger.DaggerConfig(epochs_per_round=20, batch_episodes=4, fit_samples_per_round=10**6, lr=5e-3)
+    before = dagger.disagreement(net, pool, cfg)
+    dagger.fit(net, torch.optim.Adam(net.parameters(), lr=cfg.lr), pool, cfg, rng)
+    after = dagger.disagreement(net, pool, cfg)
+    assert after < 0.5 * before, (before, after)
+
+
+def test_beta_schedule():
+    cfg = dagger.DaggerConfig(betas=(0.5, 0.25))
+    assert [cfg.beta(r) for r in range(5)] == [1.0, 0.5, 0.25, 0.0, 0.0]
+
+
+def test_unknown_option_is_refused():
+    with pytest.raises(ValueError, match="unknown DAgger options"):
+        dagger.config_from_dict({"rounds": 2, "epoch": 3})
+
+
+def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
+    from factorynav.baselines.dagger.agent import LSTMDaggerAgent
+
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=4, episodes_per_round=2,
+                              check_episodes=1, validation_episodes=2, min_rounds=0, max_episode_steps=60,
+                              workers=1, epochs_per_round=4, run_dir=str(tmp_path / "run"), wandb_mode="disabled")
+    state = dagger.train(cfg)
+    assert state["round"] == 2 and state["done"]
+    rows = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["round"] for r in rows] == [1, 2]
+    assert rows[0]["beta"] == 1.0 and rows[1]["beta"] == 0.5
+    assert rows[1]["env_steps"] == state["env_steps"] == state["expert_steps"] > 0
+    # the student learned something from the expert: less disagreement than an untrained net on round 0
+    pool = dagger._load_round(tmp_path / "run" / "data" / "round_00.npz")
+    torch.manual_seed(cfg.seed)
+    fresh = LocalRegionNet(cfg.net).eval()
+    agent = LSTMDaggerAgent(checkpoint=str(tmp_path / "run" / "last.pt"))
+    assert dagger.disagreement(agent.net, pool, cfg) < dagger.disagreement(fresh, pool, cfg)
+    # a finished run resumes to nothing, with its log intact
+    again = dagger.train(cfg)
+    assert again["round"] == 2
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 2
+    meta = dagger.ship(tmp_path / "run", tmp_path / "models")
+    assert (tmp_path / "models" / "region1.pt").is_file()
+    assert meta["env_steps_total"] == state["env_steps"] and meta["expert_labels_total"] == state["expert_steps"]
+    loaded = torch.load(tmp_path / "models" / "region1.pt", weights_only=True)
+    assert "optimizer" not in loaded and loaded["recipe"] == "dagger"
+
+
+def test_log_is_cut_back_to_the_checkpoint(tmp_path):
+    log = tmp_path / "log.jsonl"
+    log.write_text("".join(json.dumps({"round": r}) + "\n" for r in (1, 2, 3)) + '{"round": 4, "tor')
+    dagger._truncate_log(log, 2)
+    assert [json.loads(x)["round"] for x in log.read_text().splitlines()] == [1, 2]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -19,7 +20,8 @@ SUCCESSES = {"alpha": {"FactoryNav-Region1-v0": 90, "FactoryNav-Region2-v0": 80,
 
 def write_results(path: Path, agent: str, task: str, split: str, successes: int, privileged=False) -> Path:
     """A complete, valid results file: the first `successes` episodes succeed (SPL 0.8, or 1.0 for
-    a privileged agent), the others end in a collision."""
+    a privileged agent), the others end in a collision. Records are physically possible for the task
+    (validation checks arrival, step counts and the displacement a path length implies)."""
     header = rio.make_header(agent_name=agent, agent_spec=agent, agent_version="1", privileged=privileged,
                              checkpoint_hash=None, agent_kwargs={}, task=task, split=split, seed=0,
                              episodes_hash=ep.episodes_hash())
@@ -30,9 +32,11 @@ def write_results(path: Path, agent: str, task: str, split: str, successes: int,
         geo = e["geodesic_distance"]
         path_len = geo * (1.0 if privileged else 1.25) if ok else geo / 2
         spl = (1.0 if privileged else 0.8) if ok else 0.0
+        start_distance = math.dist(e["start"][:2], e["target"][:2])
         lines.append({"type": "episode", "episode_id": e["episode_id"], "episode_index": i, "success": ok,
-                      "collision": not ok, "timeout": False, "steps": 100, "path_length": path_len,
-                      "geodesic_distance": geo, "final_distance": 0.3 if ok else 5.0, "spl": spl,
+                      "collision": not ok, "timeout": False, "steps": math.ceil(path_len / 0.09),
+                      "path_length": path_len, "geodesic_distance": geo,
+                      "final_distance": 0.3 if ok else round(start_distance, 4), "spl": spl,
                       "wall_time_s": 1.0, "error": None})
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("".join(json.dumps(x) + "\n" for x in lines))
@@ -133,8 +137,7 @@ def test_cli_validate(results_dir, tmp_path):
 
 def test_shipped_leaderboard_is_generated_from_the_shipped_results(tmp_path):
     files = sorted((REPO / "leaderboard" / "results").rglob("*.jsonl"))
-    if not files:
-        pytest.skip("no results files shipped yet")
+    assert len(files) >= 20, "the shipped results files are missing"  # a missing board must fail, not skip
     tables.build(files, tmp_path)
     assert (tmp_path / "LEADERBOARD.md").read_text() == (REPO / "leaderboard" / "LEADERBOARD.md").read_text()
     for f in (tmp_path / "tables").iterdir():
@@ -157,3 +160,9 @@ def test_leaderboard_cli_logs_the_same_tables_to_a_wandb_comparison_run(results_
     md_rows = (tmp_path / "lb" / "tables" / "success_rate_heldout.md").read_text().splitlines()[2:]
     assert [" | ".join(r) for r in success["data"]] == [r.strip("| ") for r in md_rows]
     assert success["columns"] == ["agent", "region 1", "region 2", "region 3", "region 4", "entire env"]
+
+
+def test_latex_escapes_both_agent_marks():
+    tex = tables.to_latex(["agent", "region 1"], [["oracle †", "100.0 %"], ["distributed_lstm_dagger ‡", "90.0 %"]], "c")
+    assert r"oracle $^\dagger$" in tex and r"distributed\_lstm\_dagger $^\ddagger$" in tex
+    assert "†" not in tex and "‡" not in tex

@@ -19,13 +19,22 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
     for fig in ("training_success", "training_reward", "route_full_map"):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000
     table = (out / "tables" / "success_rate_heldout.md").read_text()
-    for row in ("lstm_ppo", "distributed_lstm_ppo ‡", "oracle †", "paper (Table I)"):
+    from factorynav.leaderboard.reproduce import GLOBAL_MODEL, evaluation_plan, shipped_regions, RECIPES
+
+    plan = evaluation_plan()
+    agents = {agent for _f, agent, _kw, _t in plan}
+    assert "lstm_ppo" in agents and any(a.startswith("distributed_") for a in agents)
+    rows = ["lstm_ppo", "distributed_lstm_ppo ‡", "oracle †", "paper (Table I)"]
+    rows += [agent for _f, agent, models in RECIPES if shipped_regions(models)]
+    for row in rows:
         assert f"| {row} |" in table, table
     report = json.loads((out / "reproduce.json").read_text())
-    from factorynav.leaderboard.reproduce import GLOBAL_MODEL
-
-    # 4 regions x 2 splits + full map x 2 splits, and the global model's 2 splits when it ships
-    assert report["quick"] and len(report["evaluation_s"]) == 10 + 2 * GLOBAL_MODEL.is_file()
+    # every (model, task) of the plan on the two scored splits
+    assert report["quick"] and len(report["evaluation_s"]) == 2 * sum(len(t) for *_x, t in plan)
+    recipes = (out / "tables" / "recipes.md").read_text()
+    for _f, agent, models in RECIPES:
+        for r in shipped_regions(models):
+            assert f"| {agent} | region {r} |" in recipes, recipes
     if GLOBAL_MODEL.is_file():
         assert "| lstm_ppo[checkpoint=global.pt] |" in table, table
         assert "| distributed_lstm_ppo ‡ | 4 |" in (out / "tables" / "ablation_equal_budget.md").read_text()

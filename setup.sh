@@ -13,7 +13,7 @@ if ! grep -rqs "bookworm-backports" /etc/apt/sources.list /etc/apt/sources.list.
 fi
 # Always ask apt (a no-op when all is installed), so a missing package fails here on any machine.
 export DEBIAN_FRONTEND=noninteractive
-APT_PKGS="libvulkan1 vulkan-tools ffmpeg"
+APT_PKGS="libvulkan1 vulkan-tools ffmpeg chromium chromium-driver"  # chromium: the leaderboard site's browser test
 if ! apt-get install -y -qq --no-install-recommends $APT_PKGS >/dev/null 2>&1 \
    || ! apt-get install -y -qq --no-install-recommends -t bookworm-backports mesa-vulkan-drivers >/dev/null 2>&1; then
   apt-get update -qq

@@ -283,7 +283,15 @@ def cmd_leaderboard(args) -> None:
     built = tables.build(files, args.out)
     for r in built["rejected"]:
         print(f"rejected: {r}", file=sys.stderr)
-    print(f"{len(built['headers'])} runs -> {Path(args.out) / 'LEADERBOARD.md'} and {len(built['written']) - 1} tables/figures")
+    from factorynav.leaderboard.site import build_site
+
+    figs = Path(args.out) / "figures"
+    index = build_site(built, Path(args.out) / "site", figures={
+        "Success, held-out targets": figs / "success_heldout.png", "Success, training targets": figs / "success_train.png",
+        "A route across the factory (cf. the paper's Fig. 7)": figs / "route_full_map.png",
+        "Training curves (cf. Fig. 5)": figs / "training_success.png"})
+    print(f"{len(built['headers'])} runs -> {Path(args.out) / 'LEADERBOARD.md'}, {len(built['written']) - 1} "
+          f"tables/figures and the site {index}")
     if args.wandb_mode != "disabled":
         from factorynav.leaderboard.wandb_log import log_comparison
 

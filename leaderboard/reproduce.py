@@ -204,6 +204,14 @@ def reproduce(cfg: ReproduceConfig) -> dict:
         folder, agent = distributed[-1]
         picked = route_episode(out / "results" / folder / f"{ep.FULL_TASK_ID}-heldout-seed{cfg.seed}.jsonl")
         artefacts.append(str(_route_figure(out / "figures" / "route_full_map.png", cfg.seed, picked, agent)))
+    from factorynav.leaderboard.site import build_site
+
+    figs = out / "figures"
+    artefacts.append(str(build_site(built, out / "site", figures={
+        "Success, held-out targets": figs / "success_heldout.png", "Success, training targets": figs / "success_train.png",
+        "A route across the factory (cf. the paper's Fig. 7)": figs / "route_full_map.png",
+        "Training curves (cf. Fig. 5)": figs / "training_success.png",
+        "Episode return during training (cf. Fig. 6)": figs / "training_reward.png"})))
     run_id = None
     if cfg.wandb_mode != "disabled":
         from factorynav.leaderboard.wandb_log import log_comparison

@@ -55,7 +55,8 @@ class DaggerConfig:
     check_episodes: int = 50  # student-driven, training curriculum, labelled and kept
     betas: tuple[float, ...] = (0.5, 0.25)  # expert share of steps in rounds 1, 2, ...; 0 afterwards
     epochs_per_round: int = 3  # passes over the pool per round, up to fit_samples_per_round steps
-    fit_samples_per_round: int = 150_000
+    fit_samples_per_round: int = 300_000
+    fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
     batch_episodes: int = 16
     window: int = 32
     lr: float = 5e-4
@@ -326,7 +327,9 @@ def train(cfg: DaggerConfig) -> dict:
             before = disagreement(net, [e["arrays"] for e in episodes], cfg)
             # 2. fit
             t1 = time.perf_counter()
+            torch.set_num_threads(cfg.fit_threads)
             loss = fit(net, opt, pool, cfg, rng)
+            torch.set_num_threads(cfg.torch_threads)
             t_fit = time.perf_counter() - t1
             # 3. validate on the validation split (never the scored held-out split)
             t2 = time.perf_counter()

@@ -188,6 +188,9 @@ def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
         "model for the whole factory, trained with the four region models' env steps together.", "",
         "A fine-tuned model (`--init-from`) counts the steps and wall time of the run it started from:",
         "the runs column lists each run's env steps, first run first.", "",
+        "These models were trained on world v1 (factory plan v1, episodes v1: one prop stream for all",
+        "regions, no validation split) and selected on held-out episodes; the world has since changed",
+        "(plan v2, episodes v2), and the leaderboard scores them on the current world as they are.", "",
         "| model | task | seed | env steps (all runs) | runs | wall time | env steps at best (last run) | "
         "held-out success at best (20 ep.) | code |",
         "|---|---|---:|---:|---|---:|---:|---:|---|", *rows, "", "Commands:", "",

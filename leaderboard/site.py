@@ -126,7 +126,7 @@ def build_site(built: dict, out_dir: str | Path, figures: dict[str, str | Path] 
     for split, split_name in tables.SPLITS.items():
         for metric, metric_name in tables.TABLE_METRICS.items():
             head, rows = tables.table(runs, metric, split)
-            body.append(f"<h2>{html.escape(metric_name.capitalize())}, {html.escape(split_name)}</h2>")
+            body.append(f"<h2>{html.escape(metric_name[0].upper() + metric_name[1:])}, {html.escape(split_name)}</h2>")
             body.append(_table_html(head, rows, metric, split, link))
     for caption, src in (figures or {}).items():
         src = Path(src)

@@ -9,13 +9,24 @@
   finished episodes are kept, a half-written last line is dropped, nothing is evaluated twice.
 * An agent that raises, or returns a malformed action, fails that episode with the error recorded;
   the run goes on and the summary counts it.
+* No episode runs forever: past `episode_time_limit_s` of wall time (default 600 s) the episode
+  fails with the limit recorded as its error and the run goes on. In a worker (`workers > 1`) an
+  agent stuck even in native code is killed and its worker replaced. A worker that dies (kill -9,
+  a segfault, an agent calling `os._exit`) has its episode retried once on a fresh worker, then
+  recorded as an error naming the cause; workers that cannot build the agent stop the run with a
+  message saying why. The run never waits on a dead process.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +56,7 @@ class EvalConfig:
     wandb_entity: str | None = None
     wandb_mode: str = "offline"
     wandb_dir: str | None = None
+    episode_time_limit_s: float | None = 600.0  # wall clock per episode; None: no limit
 
     def results_path(self) -> Path:
         if self.out:
@@ -80,10 +92,85 @@ def _side_input(agent: Agent, base_env):
     return privileged_state(base_env) if agent.privileged else localization(base_env) if agent.localized else None
 
 
-def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict:
-    """Run one episode; never raises for the agent's faults (they become the record's `error`)."""
+class EvaluationError(RuntimeError):
+    """The evaluation itself cannot go on (workers that cannot start, an evaluator fault); says why."""
+
+
+class EpisodeTimeLimit(BaseException):
+    """Raised inside agent code when the episode's wall-clock limit passes. A BaseException, so an
+    agent's own `except Exception` cannot swallow it."""
+
+
+class _Watchdog:
+    """The per-episode wall-clock limit around agent calls: SIGALRM interrupts an agent that sleeps or
+    loops in Python (main thread only; elsewhere the limit is checked between steps). A timer that
+    was already set (e.g. a test runner's own time-out) keeps its deadline and its handler."""
+
+    def __init__(self, limit_s: float | None):
+        self.limit = limit_s
+        self.deadline = None if limit_s is None else time.monotonic() + limit_s
+        self.armed = (limit_s is not None and hasattr(signal, "setitimer")
+                      and threading.current_thread() is threading.main_thread())
+
+    def __enter__(self):
+        if self.armed:
+            remaining, self._outer_interval = signal.getitimer(signal.ITIMER_REAL)
+            self._outer = time.monotonic() + remaining if remaining > 0 else None
+            self._old = signal.signal(signal.SIGALRM, self._on_alarm)
+        return self
+
+    def __exit__(self, *exc):
+        if self.armed:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self._old)
+            if self._outer is not None:  # give the outer timer back what is left of it
+                signal.setitimer(signal.ITIMER_REAL, max(1e-3, self._outer - time.monotonic()), self._outer_interval)
+
+    def _on_alarm(self, signum, frame):
+        if time.monotonic() >= self.deadline:
+            raise EpisodeTimeLimit()
+        if self._outer is not None:  # the outer timer's turn: its handler, then ours again
+            self._outer = None
+            if callable(self._old):
+                self._old(signum, frame)
+            signal.setitimer(signal.ITIMER_REAL, max(1e-3, self.deadline - time.monotonic()))
+
+    def expired(self) -> bool:
+        return self.deadline is not None and time.monotonic() >= self.deadline
+
+    def call(self, fn, *args):
+        if self.deadline is None:
+            return fn(*args)
+        now = time.monotonic()
+        left = self.deadline - now
+        if left <= 0:
+            raise EpisodeTimeLimit()
+        if not self.armed:
+            return fn(*args)
+        if self._outer is not None:
+            left = max(1e-3, min(left, self._outer - now))
+        signal.setitimer(signal.ITIMER_REAL, left)
+        try:
+            return fn(*args)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+
+
+def _time_limit_error(limit: float, steps: int, where: str) -> str:
+    return f"wall-clock limit of {limit:g} s per episode exceeded after {steps} steps ({where})"
+
+
+def run_episode(env, agent: Agent, index: int, seed: int, recorder=None, time_limit_s: float | None = None) -> dict:
+    """Run one episode; never raises for the agent's faults (they become the record's `error`).
+
+    `time_limit_s` bounds the episode's wall time: past it the episode stops with that error."""
     base = env.unwrapped
     t0 = time.perf_counter()
+    with _Watchdog(time_limit_s) as watchdog:
+        return _run_episode(env, base, agent, index, seed, recorder, watchdog, t0)
+
+
+def _run_episode(env, base, agent, index, seed, recorder, watchdog, t0) -> dict:
     obs, info = env.reset(seed=seed + index, options={"episode_index": index})
     episode = base.current_episodes[0]
     rec = dict(episode_id=episode["episode_id"], episode_index=index, success=False, collision=False,
@@ -91,14 +178,19 @@ def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict
                final_distance=round(float(info["distance_to_target"]), 4), spl=0.0, wall_time_s=0.0, error=None)
     error = None
     try:
-        agent.reset(seed=seed + index)
+        watchdog.call(agent.reset, seed + index)
+    except EpisodeTimeLimit:
+        error = _time_limit_error(watchdog.limit, 0, "in agent.reset")
     except Exception as e:
         error = f"agent.reset raised {type(e).__name__}: {e}"
     if recorder is not None:
         recorder.start(obs, info, episode)
     while error is None:
         try:
-            action = _check_action(agent.act(obs, _side_input(agent, base)))
+            action = _check_action(watchdog.call(agent.act, obs, _side_input(agent, base)))
+        except EpisodeTimeLimit:
+            error = _time_limit_error(watchdog.limit, rec["steps"], "in agent.act")
+            break
         except Exception as e:
             error = (f"{type(e).__name__}: {e}" if isinstance(e, ValueError) and "malformed action" in str(e)
                      else f"agent.act raised {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")
@@ -110,6 +202,9 @@ def run_episode(env, agent: Agent, index: int, seed: int, recorder=None) -> dict
         if terminated or truncated:
             rec.update(success=bool(info["success"]), collision=bool(info["collision"]),
                        timeout=bool(truncated and not terminated))
+            break
+        if watchdog.expired():
+            error = _time_limit_error(watchdog.limit, rec["steps"], "between steps")
             break
     # 0.1 mm: below that, PhysX's float32 contact solve differs with the process's history
     rec["path_length"] = round(float(info["path_length"]), 4)
@@ -129,11 +224,12 @@ _W: dict = {}
 def _worker_init(cfg: EvalConfig):
     import torch
 
+    torch.set_num_threads(1)
+    # the agent first, before the simulator is even imported: an agent that cannot be built fails fast
+    _W["agent"] = build_agent(cfg.agent, **cfg.agent_kwargs)
     from factorynav.tasks import make_env
 
-    torch.set_num_threads(1)
     _W["env"] = make_env(cfg.task, split=cfg.split)
-    _W["agent"] = build_agent(cfg.agent, **cfg.agent_kwargs)
     _W["agent"].bind_task(cfg.task)
     _W["cfg"] = cfg
 
@@ -145,7 +241,178 @@ def _worker_run(index: int) -> dict:
         from factorynav.leaderboard.video import EpisodeVideo
 
         recorder = EpisodeVideo(Path(cfg.video_dir or cfg.results_path().with_suffix("")), _W["env"].unwrapped)
-    return run_episode(_W["env"], _W["agent"], index, cfg.seed, recorder)
+    return run_episode(_W["env"], _W["agent"], index, cfg.seed, recorder,
+                       time_limit_s=getattr(cfg, "episode_time_limit_s", None))
+
+
+def _pool_worker(cfg: EvalConfig, sys_path: list[str], conn) -> None:
+    """One worker process: build the env and agent, then run the episodes the parent sends."""
+    # the parent's import path, so a module:Class importable there through a sys.path change is here too
+    sys.path[:0] = [p for p in sys_path if p not in sys.path]
+    try:
+        _worker_init(cfg)
+    except BaseException as e:
+        conn.send(("init_error", f"{type(e).__name__}: {e}"))
+        return
+    conn.send(("ready", None))
+    while True:
+        index = conn.recv()
+        if index is None:
+            break
+        try:
+            rec = _worker_run(index)
+        except BaseException:  # the env or the evaluator, not the agent (run_episode catches those)
+            conn.send(("failed", (index, traceback.format_exc(limit=6))))
+            return
+        conn.send(("done", rec))
+    _W["env"].close()
+
+
+def _exit_cause(exitcode: int | None) -> str:
+    if exitcode is None:
+        return "vanished"
+    if exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = f"signal {-exitcode}"
+        why = {"SIGKILL": "kill -9 or the out-of-memory killer", "SIGSEGV": "a segmentation fault",
+               "SIGABRT": "an abort in native code", "SIGBUS": "a bus error"}.get(name, "")
+        return f"was killed by {name}" + (f" ({why})" if why else "")
+    return f"exited with code {exitcode} (the agent or a library called os._exit/sys.exit, or a fatal error)"
+
+
+def _failed_record(cfg: EvalConfig, index: int, error: str, wall_s: float) -> dict:
+    """The record of an episode whose worker died or was killed: no progress is known (steps 0)."""
+    import math
+
+    from factorynav.tasks import episodes as episode_data
+
+    ep = episode_data.episodes_for(cfg.task, cfg.split)[index]
+    d0 = round(math.dist(ep["start"][:2], ep["target"][:2]), 4)
+    return dict(episode_id=ep["episode_id"], episode_index=index, success=False, collision=False, timeout=False,
+                steps=0, path_length=0.0, geodesic_distance=float(ep["geodesic_distance"]), final_distance=d0,
+                spl=0.0, wall_time_s=round(wall_s, 4), error=error)
+
+
+class _Slot:
+    def __init__(self, proc, conn):
+        self.proc, self.conn = proc, conn
+        self.ready, self.index, self.started = False, None, 0.0
+
+
+def _run_pool(cfg: EvalConfig, todo: list[int], emit, warn=None) -> None:
+    """Run `todo` on `cfg.workers` worker processes, calling `emit(record)` as episodes finish.
+
+    Never blocks on a dead worker: every wait has a timeout and watches the processes themselves."""
+    from multiprocessing.connection import wait
+
+    warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr, flush=True))
+    ctx = mp.get_context("forkserver")
+    limit = getattr(cfg, "episode_time_limit_s", None)
+    grace = None if limit is None else max(1.0, min(30.0, 0.25 * limit))  # for the worker's own watchdog first
+    pending, deaths, slots = deque(todo), {}, []
+    startup_deaths, outstanding = 0, len(todo)
+
+    def start():
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_pool_worker, args=(cfg, list(sys.path), child), daemon=True)
+        proc.start()
+        child.close()
+        slots.append(_Slot(proc, parent))
+
+    def retire(slot):
+        slots.remove(slot)
+        slot.conn.close()
+        if slot.proc.is_alive():
+            slot.proc.kill()
+        slot.proc.join(timeout=10)
+
+    def lost(slot, why: str, retry: bool):
+        nonlocal outstanding
+        i = slot.index
+        deaths[i] = deaths.get(i, 0) + 1
+        if retry and deaths[i] < 2:
+            warn(f"the worker running episode {i} {why}; retrying the episode once on a new worker")
+            pending.appendleft(i)
+        else:
+            again = " again on its retry" if deaths[i] > 1 else ""
+            warn(f"the worker running episode {i} {why}{again}; the episode is recorded as an error")
+            emit(_failed_record(cfg, i, f"worker process {why}{again} while running this episode",
+                                time.monotonic() - slot.started))
+            outstanding -= 1
+
+    try:
+        for _ in range(min(cfg.workers, len(todo))):
+            start()
+        while outstanding:
+            for slot in slots:
+                if slot.ready and slot.index is None and pending:
+                    slot.index, slot.started = pending.popleft(), time.monotonic()
+                    slot.conn.send(slot.index)
+            timeout = 5.0
+            if grace is not None:
+                busy = [s.started + limit + grace - time.monotonic() for s in slots if s.index is not None]
+                timeout = max(0.05, min([timeout] + busy))
+            ready = wait([s.conn for s in slots] + [s.proc.sentinel for s in slots], timeout=timeout)
+            for slot in list(slots):
+                msg, gone = None, slot.proc.sentinel in ready
+                if slot.conn in ready or gone:
+                    try:
+                        msg = slot.conn.recv() if slot.conn.poll() else None
+                    except (EOFError, OSError):  # the worker's end closed: it is exiting or gone
+                        gone = True
+                if msg is not None:
+                    kind, payload = msg
+                    if kind == "init_error":
+                        raise EvaluationError(
+                            f"the worker processes could not build agent {cfg.agent!r} for {cfg.task}: {payload} "
+                            "(this process could; a module reachable here but not in a fresh process, e.g. through "
+                            "a sys.path change or a different working directory, must be installed or put on "
+                            "PYTHONPATH; or run with --workers 1)")
+                    if kind == "failed":
+                        i, tb = payload
+                        warn(f"episode {i} failed inside the evaluator:\n{tb}")
+                        raise EvaluationError(f"episode {i} failed inside the evaluator, not the agent: "
+                                              f"{tb.strip().splitlines()[-1]}")
+                    if kind == "ready":
+                        slot.ready = True
+                    elif kind == "done":
+                        emit(payload)
+                        outstanding -= 1
+                        slot.index = None
+                    continue
+                if gone:
+                    slot.proc.join(timeout=10)
+                    why = _exit_cause(slot.proc.exitcode)
+                    if not slot.ready:
+                        startup_deaths += 1
+                        if startup_deaths > cfg.workers:
+                            raise EvaluationError(f"worker processes keep dying while they start (the last {why}) "
+                                                  f"before building the env and agent {cfg.agent!r}")
+                    elif slot.index is not None:
+                        lost(slot, why, retry=True)
+                    retire(slot)
+                    continue
+                if grace is not None and slot.index is not None and \
+                        time.monotonic() > slot.started + limit + grace:
+                    lost(slot, f"was killed: the episode ran past its wall-clock limit of {limit:g} s "
+                               f"(and {grace:g} s of grace) without returning", retry=False)
+                    retire(slot)
+            while outstanding and len(slots) < min(cfg.workers, outstanding):
+                start()  # replace the workers that died or were killed
+    finally:
+        for slot in list(slots):
+            if not slot.ready or slot.index is not None:  # still starting, or mid-episode: nothing to wait for
+                retire(slot)
+                continue
+            try:
+                slot.conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+        for slot in list(slots):
+            slot.proc.join(timeout=5)
+            retire(slot)
 
 
 def evaluate(cfg: EvalConfig) -> dict:
@@ -195,11 +462,11 @@ def evaluate(cfg: EvalConfig) -> dict:
                     _W["env"].close()
                     _W.clear()
         else:
-            ctx = mp.get_context("forkserver")
-            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_worker_init, initargs=(cfg,)) as pool:
-                for rec in pool.imap_unordered(_worker_run, todo):
-                    writer.write(rec)
-                    bar and bar.update(1)
+            def emit(rec):
+                writer.write(rec)
+                bar and bar.update(1)
+
+            _run_pool(cfg, todo, emit)
     if bar:
         bar.close()
     run = results_io.read_run(path)

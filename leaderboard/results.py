@@ -12,8 +12,11 @@ every further line one episode:
      "path_length", "geodesic_distance", "final_distance", "spl", "wall_time_s", "error"}
 
 `validate_file` rejects, with the reason, a file that breaks this schema, whose episodes hash is not
-the shipped episodes', whose episodes do not match the shipped ones, or whose SPL does not follow
-from its own success, geodesic distance and path length.
+the shipped episodes', whose episodes do not match the shipped ones, whose SPL does not follow
+from its own success, geodesic distance and path length, or whose records are not physically
+possible for the task (`check_record_against_task`: success without arrival, steps past the limit,
+a time-out before it, a path shorter than the displacement it implies). Records can still be
+invented consistently; `factorynav verify` (leaderboard/verify.py) re-runs a sample to catch that.
 """
 
 from __future__ import annotations
@@ -88,6 +91,7 @@ class Run:
     path: Path
     header: dict
     records: list[dict]
+    torn_tail: int = 0  # bytes after the last newline: an interrupted write, or garbage appended
 
 
 def _read_lines(path: Path) -> tuple[list[dict], int]:
@@ -112,7 +116,7 @@ def read_run(path: str | Path) -> Run:
     path = Path(path)
     if not path.is_file():
         raise ResultsError(f"results file not found: {path}")
-    lines, _ = _read_lines(path)
+    lines, good_end = _read_lines(path)
     if not lines:
         raise ResultsError(f"{path}: empty results file (no header line)")
     header, records = lines[0], lines[1:]
@@ -126,7 +130,7 @@ def read_run(path: str | Path) -> Run:
         if r.get("type") != "episode":
             raise ResultsError(f"{path}: line {i} has type {r.get('type')!r}, expected 'episode'")
         _check_fields(r, EPISODE_FIELDS, f"{path}: line {i}")
-    return Run(path, header, records)
+    return Run(path, header, records, torn_tail=path.stat().st_size - good_end)
 
 
 def _check_fields(obj, fields: dict, where: str) -> None:
@@ -194,12 +198,59 @@ class RecordWriter:
         self._f.close()
 
 
+# Slack for the checks against the task: distances are recorded rounded to 0.1 mm from float32.
+DISTANCE_TOL = 1e-3
+# Most a base can move in one control step: 1 m/s at 10 Hz, twice over for contact pushes.
+MAX_STEP_M = 0.2
+
+
+def check_record_against_task(r: dict, *, max_steps: int, arrival_radius: float, start_distance: float) -> str | None:
+    """Why the record cannot have come from an episode of this task, or None.
+
+    Every episode ends in exactly one way: arrival (distance < the arrival radius, no collision),
+    collision, the step limit (time-out), or an agent error before any of these.
+    """
+    steps, fd, p = r["steps"], r["final_distance"], r["path_length"]
+    if steps < 0 or fd < 0 or p < 0 or r["wall_time_s"] < 0:
+        return "has a negative steps, final distance, path length or wall time"
+    if steps > max_steps:
+        return f"has {steps} steps; the task's limit is {max_steps}"
+    ends = sum((r["success"], r["collision"], r["timeout"]))
+    if r["error"] is None and ends != 1:
+        return "ended neither in success, collision nor time-out, and has no error"
+    if r["error"] is not None and ends:
+        return "has an error but also ended in success, collision or time-out"
+    if r["success"] and fd > arrival_radius + 1e-4:
+        return (f"is a success with final distance {fd} m; arrival is closer than the arrival radius "
+                f"{arrival_radius} m")
+    if not r["success"] and not r["collision"] and fd < arrival_radius - 1e-4:
+        return (f"ended {fd} m from the target, inside the arrival radius {arrival_radius} m, "
+                "but is neither a success nor a collision")
+    if (r["success"] or r["collision"]) and steps < 1:
+        return "ended in success or collision without a single step"
+    if r["timeout"] != (steps == max_steps and not r["success"] and not r["collision"] and r["error"] is None):
+        return (f"has timeout {str(r['timeout']).lower()} with {steps} of {max_steps} steps; a time-out is "
+                "exactly an episode that reached the step limit")
+    implied = abs(start_distance - fd)  # the robot moved at least this far (triangle inequality)
+    if p < implied - DISTANCE_TOL - 1e-4 * start_distance:
+        return (f"has path length {p} m, but it started {start_distance:.4f} m from the target and ended "
+                f"{fd} m from it, so it moved at least {implied:.4f} m")
+    if p > MAX_STEP_M * steps + DISTANCE_TOL:
+        return f"has path length {p} m in {steps} steps; the base moves at most {MAX_STEP_M} m a step"
+    return None
+
+
 def validate_file(path: str | Path, require_complete: bool = False) -> Run:
-    """Full check against the shipped episodes; raises ResultsError with the reason."""
+    """Full check against the shipped episodes and the task; raises ResultsError with the reason."""
     from factorynav.benchmark.metrics import episode_spl
     from factorynav.tasks import episodes as episode_data
+    from factorynav.tasks.nav_env import RewardConfig
+    from factorynav.tasks.registration import TASKS
 
     run = read_run(path)
+    if require_complete and run.torn_tail:
+        raise ResultsError(f"{path}: the last line is cut off or garbage ({run.torn_tail} bytes without a newline); "
+                           "an interrupted run: resume it with the same command")
     h = run.header
     shipped = episode_data.episodes_hash()
     if h["episodes_hash"] != shipped:
@@ -209,6 +260,8 @@ def validate_file(path: str | Path, require_complete: bool = False) -> Run:
         eps = episode_data.episodes_for(h["task"], h["split"])
     except ValueError as e:
         raise ResultsError(f"{path}: {e}") from None
+    # the evaluator runs every task with its registered step limit and the default reward (eq. 2)
+    max_steps, radius = TASKS[h["task"]].max_episode_steps, RewardConfig().c_d
     seen = set()
     for r in run.records:
         i = r["episode_index"]
@@ -229,6 +282,11 @@ def validate_file(path: str | Path, require_complete: bool = False) -> Run:
         if abs(spl - r["spl"]) > 1e-6:
             raise ResultsError(f"{path}: {r['episode_id']} has SPL {r['spl']}, but its success, geodesic distance "
                                f"and path length give {spl:.6f}")
+        e = eps[i]
+        why = check_record_against_task(r, max_steps=max_steps, arrival_radius=radius, start_distance=math.dist(
+            e["start"][:2], e["target"][:2]))
+        if why:
+            raise ResultsError(f"{path}: {r['episode_id']} {why}")
     if require_complete and len(seen) != len(eps):
         raise ResultsError(f"{path}: {len(seen)} of {len(eps)} episodes; the leaderboard takes complete runs")
     return run

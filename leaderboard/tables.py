@@ -41,8 +41,11 @@ def agent_label(header: dict) -> str:
 
 
 def collect(results_files, require_complete: bool = True) -> tuple[dict, list[dict], list[str]]:
-    """{(agent, split, task): records}, the headers used, and the files rejected (with reasons)."""
-    runs, headers, rejected = {}, [], []
+    """{(agent, split, task): records}, the headers used, and the files rejected (with reasons).
+
+    A table cell holds one run: two valid files for the same agent label, task and split (same seed
+    or not) raise ResultsError naming both, rather than one of them being picked silently."""
+    runs, headers, rejected, source = {}, [], [], {}
     for path in sorted(results_files):
         try:
             run = validate_file(path, require_complete=require_complete)
@@ -53,9 +56,12 @@ def collect(results_files, require_complete: bool = True) -> tuple[dict, list[di
         label = agent_label(h)
         key = (label, h["split"], h["task"])
         if key in runs:
-            rejected.append(f"{path}: a second results file for {label} on {h['task']}/{h['split']}; kept the first")
-            continue
+            other, other_seed = source[key]
+            same = "the same seed" if other_seed == h["seed"] else f"seeds {other_seed} and {h['seed']}"
+            raise ResultsError(f"two results files for {label} on {h['task']}/{h['split']} ({same}): {other} and "
+                               f"{path}; a table cell takes one run: move one of them out of the results folder")
         runs[key] = run.records
+        source[key] = (str(path), h["seed"])
         headers.append({**h, "path": str(path)})
     return runs, headers, rejected
 

@@ -21,7 +21,9 @@ Reward: eq. (2) of the paper, see `RewardConfig`.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
+from numbers import Integral
 from functools import cached_property
 
 import gymnasium as gym
@@ -67,8 +69,11 @@ class RewardConfig:
 
     @classmethod
     def from_overrides(cls, overrides: dict | None) -> "RewardConfig":
-        overrides = dict(overrides or {})
         names = [f.name for f in fields(cls)]
+        if overrides is not None and not isinstance(overrides, Mapping):
+            raise ValueError(f"reward_config must be a dict of coefficient overrides, e.g. {{'r_c': -5.0}}; got "
+                             f"{type(overrides).__name__} {overrides!r}; accepted keys: {names}")
+        overrides = dict(overrides or {})
         unknown = sorted(set(overrides) - set(names))
         if unknown:
             raise ValueError(f"unknown reward coefficient(s) {unknown}; accepted: {names}")
@@ -79,6 +84,25 @@ class RewardConfig:
         if cfg.c_d <= 0:
             raise ValueError(f"c_d (the arrival radius) must be positive, got {cfg.c_d}")
         return cfg
+
+
+# reset(options=...) keys: FactoryNav's episode choice, and the ones ManiSkill's BaseEnv.reset reads
+EPISODE_OPTIONS = ("episode_index", "episode_id")
+RESET_OPTIONS = EPISODE_OPTIONS + ("env_idx", "reconfigure", "reset_to_env_states")
+
+
+class InvalidActionError(ValueError, TypeError):
+    """An action that is not numbers of shape (2,) or (num_envs, 2). A ValueError, as documented;
+    also a TypeError for callers written against the older behaviour for non-numeric actions."""
+
+
+def _is_index(c) -> bool:
+    """An integer episode index: int or a numpy/torch integer scalar; never bool or float (3.7 is no index)."""
+    if isinstance(c, torch.Tensor):
+        return c.ndim == 0 and not (c.dtype.is_floating_point or c.dtype.is_complex or c.dtype == torch.bool)
+    if isinstance(c, np.ndarray):
+        return c.ndim == 0 and np.issubdtype(c.dtype, np.integer)
+    return isinstance(c, Integral) and not isinstance(c, (bool, np.bool_))
 
 
 @dataclass(frozen=True)
@@ -235,11 +259,30 @@ class FactoryNavEnv(BaseEnv):
     def reset(self, seed=None, options=None):
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"reset options must be a dict (e.g. {{'episode_index': 3}}), got {type(options).__name__}")
+        if options:
+            self._check_reset_options(options)
         # gymnasium's seeding contract (env.np_random) on top of ManiSkill's own episode RNGs
         first = seed[0] if isinstance(seed, (list, tuple, np.ndarray)) and len(seed) else seed
         if first is not None:
             gym.Env.reset(self, seed=int(first))
         return super().reset(seed=seed, options=options)
+
+    def _check_reset_options(self, options: dict) -> None:
+        """Unknown keys and non-integer indices are errors: a typo must not silently run a random episode."""
+        unknown = sorted(str(k) for k in options if k not in RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; accepted: {list(RESET_OPTIONS)}")
+        if all(k in options for k in EPISODE_OPTIONS):
+            raise ValueError("give episode_index or episode_id in the reset options, not both")
+        for key, ok, what in (("episode_index", _is_index, "an integer"), ("episode_id", lambda c: isinstance(c, str), "a string")):
+            if key not in options:
+                continue
+            value = options[key]
+            many = isinstance(value, (list, tuple)) or (isinstance(value, (np.ndarray, torch.Tensor)) and value.ndim > 0)
+            for c in (list(value) if many else [value]):
+                if not ok(c):
+                    raise ValueError(f"reset option {key} must be {what}{' (or one per env)' if many else ''}, "
+                                     f"got {c!r} ({type(c).__name__})")
 
     # --- stepping -----------------------------------------------------------------------------
     def step(self, action):
@@ -264,8 +307,8 @@ class FactoryNavEnv(BaseEnv):
             try:
                 a = torch.from_numpy(np.asarray(action, dtype=np.float32))
             except (TypeError, ValueError):
-                raise TypeError(f"action must be an array of shape (2,) or ({self.num_envs}, 2) "
-                                f"[linear m/s, angular rad/s]; got {type(action).__name__}: {action!r}") from None
+                raise InvalidActionError(f"action must be an array of shape (2,) or ({self.num_envs}, 2) "
+                                         f"[linear m/s, angular rad/s]; got {type(action).__name__}: {action!r}") from None
             if self.device.type != "cpu":
                 a = a.to(self.device)
         if a.shape == (2,):
@@ -480,4 +523,4 @@ def _pitch_quat(pitch: float) -> list[float]:
     return [math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0]
 
 
-__all__ = ["FactoryNavEnv", "RewardConfig", "TaskSpec", "asdict"]
+__all__ = ["FactoryNavEnv", "InvalidActionError", "RewardConfig", "TaskSpec", "asdict"]

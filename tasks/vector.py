@@ -8,6 +8,8 @@ step in their workers, so the calling process does useful work instead of waitin
 API: gymnasium's `VectorEnv` with `AutoresetMode.NEXT_STEP` (gymnasium's default): after an env
 ends, the next `step` resets it, ignores its action and returns its first observation with
 reward 0. `info` is batched like gymnasium's (`info[key]` an array, `info["_" + key]` its mask).
+`set_autoreset_options(i, options)` gives env i's next automatic reset its options (e.g. the
+episode a trainer chose, `{"episode_index": 7}`); `reset(options=[...])` takes one dict per env.
 """
 
 from __future__ import annotations
@@ -27,12 +29,13 @@ def _worker(env_fn: Callable[[], gym.Env], pipe) -> None:
     try:
         while True:
             cmd, data = pipe.recv()
-            if cmd == "step":
+            if cmd in ("step", "step_opts"):
+                action, options = data if cmd == "step_opts" else (data, None)
                 if needs_reset:
-                    obs, info = env.reset()
+                    obs, info = env.reset(options=options)
                     out = (obs, 0.0, False, False, info)
                 else:
-                    out = env.step(data)
+                    out = env.step(action)
                 needs_reset = out[2] or out[3]
                 pipe.send(("ok", out))
             elif cmd == "reset":
@@ -68,6 +71,8 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             self._procs.append(proc)
         self._env0 = env_fns[0]()
         self._needs_reset0 = False
+        self._autoreset_options = [None] * self.num_envs
+        self._due = [False] * self.num_envs
         self.single_observation_space = self._env0.observation_space
         self.single_action_space = self._env0.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -100,21 +105,35 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed))
         if len(seeds) != self.num_envs:
             raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} envs")
-        for pipe, s in zip(self._pipes, seeds[1:]):
-            pipe.send(("reset", dict(seed=s, options=options)))
-        results = [self._env0.reset(seed=seeds[0], options=options)]
+        per_env = list(options) if isinstance(options, (list, tuple)) else [options] * self.num_envs
+        if len(per_env) != self.num_envs:
+            raise ValueError(f"got {len(per_env)} reset options for {self.num_envs} envs")
+        for pipe, s, o in zip(self._pipes, seeds[1:], per_env[1:]):
+            pipe.send(("reset", dict(seed=s, options=o)))
+        results = [self._env0.reset(seed=seeds[0], options=per_env[0])]
         results += [self._recv(p) for p in self._pipes]
         self._needs_reset0 = False
+        self._autoreset_options = [None] * self.num_envs
+        self._due = [False] * self.num_envs
         return self._batch(results)
+
+    def set_autoreset_options(self, index: int, options: dict | None) -> None:
+        """Options for env `index`'s next automatic reset (used by that reset only)."""
+        if not 0 <= index < self.num_envs:
+            raise ValueError(f"env index {index} out of range 0..{self.num_envs - 1}")
+        self._autoreset_options[index] = options
 
     def step(self, actions):
         actions = np.asarray(actions)
         if actions.shape[0] != self.num_envs:
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {actions.shape}")
-        for pipe, a in zip(self._pipes, actions[1:]):
-            pipe.send(("step", a))
+        # options go only to the envs this step resets; the others keep theirs for their next reset
+        opts = [o if due else None for o, due in zip(self._autoreset_options, self._due)]
+        self._autoreset_options = [None if due else o for o, due in zip(self._autoreset_options, self._due)]
+        for pipe, a, o in zip(self._pipes, actions[1:], opts[1:]):
+            pipe.send(("step", a) if o is None else ("step_opts", (a, o)))
         if self._needs_reset0:
-            obs, info = self._env0.reset()
+            obs, info = self._env0.reset(options=opts[0])
             first = (obs, 0.0, False, False, info)
         else:
             first = self._env0.step(actions[0])
@@ -124,6 +143,7 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         rewards = np.array([r[1] for r in results], dtype=np.float64)
         terminated = np.array([r[2] for r in results], dtype=np.bool_)
         truncated = np.array([r[3] for r in results], dtype=np.bool_)
+        self._due = list(terminated | truncated)  # these envs reset on the next step
         return obs, rewards, terminated, truncated, info
 
     def call(self, name: str, *args, **kwargs) -> tuple:

@@ -119,11 +119,11 @@ def save(clf: RegionClassifier, nets, report: dict, path: Path) -> None:
 
 
 def load(path: Path, nets) -> RegionClassifier:
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"region classifier not found: {path}")
-    ck = torch.load(path, map_location="cpu", weights_only=True)  # data, never code
-    if not isinstance(ck, dict) or "model" not in ck:
-        raise ValueError(f"{path} is not a FactoryNav region classifier")
+    from factorynav.baselines.safe_load import load_data
+
+    ck = load_data(path, "region classifier")  # data, never code: a pickle with code in it is refused
+    if not isinstance(ck, dict) or not {"model", "fingerprint", "embed_dim", "hidden"} <= set(ck):
+        raise ValueError(f"{path} is not a FactoryNav region classifier (it needs model, fingerprint, embed_dim, hidden)")
     if ck["fingerprint"] != model_fingerprint(nets):
         raise ValueError(f"{path} was fitted on other region models (fingerprint {ck['fingerprint']}, these "
                          f"{model_fingerprint(nets)}): refit it with `region_classifier fit`")

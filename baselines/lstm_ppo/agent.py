@@ -30,7 +30,14 @@ def load_network(checkpoint: str | Path) -> tuple[LocalRegionNet, str]:
     from factorynav.baselines.lstm_ppo.train import load_checkpoint
 
     ck = load_checkpoint(checkpoint)
-    net = LocalRegionNet(NetConfig(**ck["config"]["net"]))
+    net_cfg = ck["config"].get("net")
+    if not isinstance(net_cfg, dict):
+        raise ValueError(f"{checkpoint}: the checkpoint's config has no 'net' (the network's shape, a dict of "
+                         "NetConfig fields), so its weights cannot be placed: not a FactoryNav LSTM-PPO model")
+    try:
+        net = LocalRegionNet(NetConfig(**net_cfg))
+    except TypeError as e:
+        raise ValueError(f"{checkpoint}: the checkpoint's network config {net_cfg} does not fit NetConfig: {e}") from None
     try:
         net.load_state_dict(ck["model"])
     except RuntimeError as e:

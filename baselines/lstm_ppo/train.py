@@ -9,8 +9,13 @@ in the paper, held-out success decides whether training goes on: it stops when t
 not improved for `patience` evaluations (after at least `min_env_steps`) or when the step budget
 runs out, and `best.pt` is the model with the best held-out success. Training-episode success of
 the last 100 episodes is logged beside it. `last.pt` is written every `checkpoint_every` updates
-(atomically): a run killed with SIGKILL resumes from it with network, optimizer, counters and
-history restored.
+(atomically): a run killed with SIGKILL resumes from it with network, optimizer, counters, history,
+the numpy and torch RNG states and the episode sampler restored, and `log.jsonl` cut back to the
+checkpoint's update (rows written after it are written again, once). Training episodes are chosen by
+`EpisodeSampler`, a function of (seed, env, episode number), so a resumed run starts the same
+episodes in the same order; the episodes in progress at the checkpoint start again from their
+beginning. Physics and the restarted episodes make the weights differ slightly from an
+uninterrupted run's; the counters, the log rows and the sequence of training episodes do not.
 """
 
 from __future__ import annotations
@@ -75,17 +80,71 @@ def _save(path: Path, payload: dict) -> None:
 
 
 def load_checkpoint(path: str | Path) -> dict:
+    from factorynav.baselines.safe_load import load_data
+
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)  # a checkpoint is data, never code
-    except Exception as e:
-        raise ValueError(f"{path} is not a readable FactoryNav LSTM-PPO checkpoint: {e}") from None
+    ck = load_data(path, "FactoryNav LSTM-PPO checkpoint")  # a checkpoint is data, never code
     missing = {"model", "config", "update"} - set(ck) if isinstance(ck, dict) else {"model"}
     if missing:
         raise ValueError(f"{path} is not a FactoryNav LSTM-PPO checkpoint (missing {sorted(missing)})")
+    if not isinstance(ck["config"], dict):
+        raise ValueError(f"{path} is not a FactoryNav LSTM-PPO checkpoint (its config is not a dict)")
     return ck
+
+
+class EpisodeSampler:
+    """Which training episode each env starts next: episode k of env n is a pure function of
+    (seed, n, k), uniform over the episodes file, so the sequence survives a resume exactly."""
+
+    def __init__(self, seed: int, num_episodes: int, num_envs: int, counts: list[int] | None = None):
+        self.seed, self.num_episodes = int(seed), int(num_episodes)
+        self.counts = list(counts) if counts is not None else [0] * num_envs
+        if len(self.counts) != num_envs:
+            raise ValueError(f"sampler state for {len(self.counts)} envs, this run has {num_envs}")
+
+    def episode(self, env: int, k: int) -> int:
+        return int(np.random.default_rng([self.seed, 7211, env, k]).integers(self.num_episodes))
+
+    def next(self, env: int) -> tuple[int, int]:
+        """(k, episode index) of env `env`'s next episode."""
+        k = self.counts[env]
+        self.counts[env] += 1
+        return k, self.episode(env, k)
+
+
+def _rng_state(rng: np.random.Generator) -> dict:
+    """The numpy and torch RNG states as plain data and a tensor (loadable with weights_only=True)."""
+    return dict(numpy=rng.bit_generator.state, torch=torch.get_rng_state())
+
+
+def _restore_rng(state: dict) -> np.random.Generator:
+    rng = np.random.default_rng()
+    rng.bit_generator.state = state["numpy"]
+    torch.set_rng_state(state["torch"])
+    return rng
+
+
+def _truncate_log(log: Path, update: int) -> int:
+    """Keep the log rows of updates 1..`update` (a resumed run writes the later ones again); returns
+    how many rows were dropped. A torn last line (killed mid-write) goes too."""
+    if not log.exists():
+        return 0
+    kept, dropped = [], 0
+    for line in log.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            dropped += 1
+            continue
+        if row.get("update", 0) <= update:
+            kept.append(line)
+        else:
+            dropped += 1
+    if dropped:
+        tmp = log.with_suffix(".tmp")
+        tmp.write_text("".join(x + "\n" for x in kept))
+        os.replace(tmp, log)
+    return dropped
 
 
 def evaluate_heldout(net: LocalRegionNet, env, episodes: int, seed: int) -> float:
@@ -108,6 +167,7 @@ def train(cfg: TrainConfig) -> dict:
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
     state = dict(update=0, global_step=0, best_heldout=-1.0, evals_since_best=0, history=[], evals=[], wall_s=0.0)
     last = run_dir / "last.pt"
+    resumed_rng, sampler_state = None, None
     if last.exists():
         ck = load_checkpoint(last)
         if ck["config"]["task"] != cfg.task:
@@ -116,8 +176,12 @@ def train(cfg: TrainConfig) -> dict:
         opt.load_state_dict(ck["optimizer"])
         state.update(ck["state"])
         state.setdefault("evals", [])
-        rng = np.random.default_rng([cfg.seed, state["update"]])
-        print(f"resumed from {last}: update {state['update']}, {state['global_step']} env steps", flush=True)
+        resumed_rng, sampler_state = ck.get("rng"), ck.get("sampler")
+        if resumed_rng is None:  # a checkpoint from before RNG states were saved
+            rng = np.random.default_rng([cfg.seed, state["update"]])
+        dropped = _truncate_log(run_dir / "log.jsonl", state["update"])
+        print(f"resumed from {last}: update {state['update']}, {state['global_step']} env steps"
+              + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:
         init = load_checkpoint(cfg.init_from)
         if init["config"]["net"] != dataclasses.asdict(cfg.net):
@@ -134,13 +198,26 @@ def train(cfg: TrainConfig) -> dict:
     env_kw = dict(max_episode_steps=cfg.max_episode_steps, episodes_path=_training_episodes(cfg, run_dir))
     envs = make_vec_env(cfg.task, cfg.num_envs, split="train", **env_kw)
     eval_env = make_env(cfg.task, split="validation", **env_kw)
+    from factorynav.tasks import episodes as episode_data
+
+    n_train = len(episode_data.episodes_for(cfg.task, "train", env_kw["episodes_path"] or episode_data.DEFAULT_EPISODES_PATH))
+    if sampler_state is not None:
+        sampler = EpisodeSampler(cfg.seed, n_train, cfg.num_envs, sampler_state["counts"])
+        current = list(sampler_state["current"])  # in progress at the checkpoint: started again
+        episode_k = list(sampler_state["current_k"])
+    else:
+        sampler = EpisodeSampler(cfg.seed, n_train, cfg.num_envs)
+        episode_k, current = map(list, zip(*(sampler.next(n) for n in range(cfg.num_envs))))
     wb = _wandb(cfg, run_dir)
     N, T = cfg.num_envs, cfg.num_steps
     chunks = chunk_starts(T, N, cfg.seq_len)
     recent = deque((h["success"] for h in state["history"][-100:]), maxlen=100)
     log_file = open(run_dir / "log.jsonl", "a")
     try:
-        obs, _ = envs.reset(seed=cfg.seed + 1000 * state["update"])
+        obs, _ = envs.reset(seed=cfg.seed + 1000 * state["update"],
+                            options=[{"episode_index": i} for i in current])
+        if resumed_rng is not None:  # restored here, after the envs are built, where it was saved
+            rng = _restore_rng(resumed_rng)
         lstm = net.initial_state(N)
         start_next = torch.ones(N, dtype=torch.bool)
         prev_done = np.zeros(N, bool)  # NEXT_STEP autoreset: this step only resets those envs
@@ -174,8 +251,11 @@ def train(cfg: TrainConfig) -> dict:
                 for n in np.nonzero(done & valid)[0]:
                     recent.append(bool(info["success"][n]))
                     state["history"].append(dict(step=state["global_step"], success=bool(info["success"][n]),
-                                                 ret=float(ep_return[n])))
+                                                 ret=float(ep_return[n]), env=int(n), k=episode_k[n],
+                                                 episode=int(info["episode_index"][n])))
                     ep_return[n] = 0.0
+                    episode_k[n], current[n] = sampler.next(int(n))
+                    envs.set_autoreset_options(int(n), {"episode_index": current[n]})
                 start_next = torch.as_tensor(prev_done)  # the reset step just returned a first observation
                 prev_done = done & valid
                 state["global_step"] += int(valid.sum())
@@ -247,12 +327,14 @@ def train(cfg: TrainConfig) -> dict:
             if wb:
                 wb.log({k: v for k, v in row.items() if v is not None}, step=state["global_step"])
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+            sampler_now = dict(counts=list(sampler.counts), current=list(current), current_k=list(episode_k))
             if state["update"] % cfg.checkpoint_every == 0:
-                _save(last, _payload(net, opt, cfg, state))
+                _save(last, _payload(net, opt, cfg, state, rng, sampler_now))
             if state["evals_since_best"] >= cfg.patience and state["global_step"] >= cfg.min_env_steps:
                 print(f"held-out success has not improved for {cfg.patience} evaluations: stopping", flush=True)
                 break
-        _save(last, _payload(net, opt, cfg, state))
+        _save(last, _payload(net, opt, cfg, state, rng,
+                             dict(counts=list(sampler.counts), current=list(current), current_k=list(episode_k))))
     finally:
         log_file.close()
         envs.close()
@@ -278,9 +360,15 @@ def _training_episodes(cfg: TrainConfig, run_dir: Path) -> str | None:
     return str(path)
 
 
-def _payload(net, opt, cfg, state) -> dict:
-    return dict(model=net.state_dict(), optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
-                update=state["update"], state=dict(state))
+def _payload(net, opt, cfg, state, rng=None, sampler=None) -> dict:
+    """Tensors and plain data only: checkpoints load with weights_only=True."""
+    out = dict(model=net.state_dict(), optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
+               update=state["update"], state=dict(state))
+    if rng is not None:
+        out["rng"] = _rng_state(rng)
+    if sampler is not None:
+        out["sampler"] = sampler
+    return out
 
 
 def _wandb(cfg: TrainConfig, run_dir: Path):

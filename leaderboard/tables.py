@@ -102,7 +102,7 @@ def to_csv(head, rows) -> str:
 
 
 def to_latex(head, rows, caption: str) -> str:
-    esc = lambda s: s.replace("%", r"\%").replace("†", r"$^\dagger$").replace("—", "--").replace("_", r"\_")  # noqa: E731
+    esc = lambda s: s.replace("%", r"\%").replace("†", r"$^\dagger$").replace("‡", r"$^\ddagger$").replace("—", "--").replace("_", r"\_")  # noqa: E731
     out = [r"\begin{table}[t]", r"\centering", f"\\caption{{{esc(caption)}}}",
            r"\begin{tabular}{l" + "r" * (len(head) - 1) + "}", r"\toprule",
            " & ".join(esc(h) for h in head) + r" \\", r"\midrule"]

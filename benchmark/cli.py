@@ -272,6 +272,10 @@ def cmd_verify(args) -> None:
         raise CliError(f"{bad} of {n} re-run episodes differ from {args.file}: not verified")
     print(f"verified: {n} of {report.episodes_in_file} episodes re-run by {report.agent} on "
           f"{report.task}/{report.split} match the file")
+    if args.record:
+        from factorynav.leaderboard.verify import write_record
+
+        print(f"verification record: {write_record(report)} (the leaderboard marks this run verified)")
 
 
 def cmd_leaderboard(args) -> None:
@@ -428,6 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--episodes", type=int, default=10, help="how many of the file's episodes (default 10)")
     g.add_argument("--all", action="store_true", help="every episode in the file")
     s.add_argument("--seed", type=int, default=0, help="seed of the sample (the evaluation seed is the file's own)")
+    s.add_argument("--record", action="store_true",
+                   help="on success, write FILE's verification record beside it (<name>.verified.json)")
     _add_time_limit_arg(s)
     s.set_defaults(func=cmd_verify)
 

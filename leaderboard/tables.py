@@ -14,6 +14,7 @@ from pathlib import Path
 
 from factorynav.benchmark import metrics
 from factorynav.leaderboard.results import ResultsError, validate_file
+from factorynav.leaderboard.verify import verification_of
 
 COLUMNS = [("FactoryNav-Region1-v0", "region 1"), ("FactoryNav-Region2-v0", "region 2"),
            ("FactoryNav-Region3-v0", "region 3"), ("FactoryNav-Region4-v0", "region 4"),
@@ -62,7 +63,7 @@ def collect(results_files, require_complete: bool = True) -> tuple[dict, list[di
                                f"{path}; a table cell takes one run: move one of them out of the results folder")
         runs[key] = run.records
         source[key] = (str(path), h["seed"])
-        headers.append({**h, "path": str(path)})
+        headers.append({**h, "path": str(path), "verification": verification_of(path)})
     return runs, headers, rejected
 
 
@@ -171,12 +172,16 @@ def build(results_files, out_dir: str | Path, require_complete: bool = True) -> 
     for caption, md in sections:
         page += [f"## {caption}", "", md]
     page += ["![success, held-out targets](figures/success_heldout.png)", "",
-             "## Runs", "", "| agent | version | task | split | episodes | checkpoint | code revision | date |",
-             "|---|---|---|---|---:|---|---|---|"]
+             "## Runs", "", "Verified: `factorynav verify FILE --record` re-ran that many of the file's episodes "
+             "with the agent and checkpoint of its header and got the same records (for these very file bytes).", "",
+             "| agent | version | task | split | episodes | checkpoint | code revision | date | verified |",
+             "|---|---|---|---|---:|---|---|---|---|"]
     for h in headers:
         n = len(runs[(agent_label(h), h["split"], h["task"])])
+        v = h.get("verification")
         page.append(f"| {h['agent']['name']} | {h['agent']['version']} | {h['task']} | {h['split']} | {n} | "
-                    f"{(h['agent']['checkpoint_hash'] or '—')[:12]} | {h['code_revision'][:12]} | {h['date'][:10]} |")
+                    f"{(h['agent']['checkpoint_hash'] or '—')[:12]} | {h['code_revision'][:12]} | {h['date'][:10]} | "
+                    + (f"✓ {len(v['episodes_verified'])} episodes" if v else "—") + " |")
     if rejected:
         page += ["", "## Rejected results files", ""] + [f"- {r}" for r in rejected]
     (out / "LEADERBOARD.md").write_text("\n".join(page) + "\n")

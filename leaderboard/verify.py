@@ -143,3 +143,48 @@ def verify_file(path: str | Path, episodes: int | None = DEFAULT_EPISODES, seed:
     finally:
         env.close()
     return VerifyReport(Path(path), h["agent"]["name"], h["task"], h["split"], len(by_index), checks)
+
+
+# --- verification records: what the leaderboard marks as verified ---------------------------------
+def record_path(results_path: str | Path) -> Path:
+    p = Path(results_path)
+    return p.with_name(p.name.removesuffix(".jsonl") + ".verified.json")
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def write_record(report: VerifyReport) -> Path:
+    """Beside the results file: which episodes were re-run, with what outcome, for which file bytes."""
+    import json
+    from datetime import datetime, timezone
+
+    from factorynav.leaderboard.results import code_revision
+
+    out = record_path(report.path)
+    out.write_text(json.dumps({
+        "format": "factorynav-verification", "results_sha256": _sha256(report.path), "ok": report.ok,
+        "episodes_in_file": report.episodes_in_file, "episodes_verified": [c.episode_index for c in report.checks],
+        "mismatches": [c.episode_index for c in report.mismatches], "code_revision": code_revision(),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds")}, indent=1) + "\n")
+    return out
+
+
+def verification_of(results_path: str | Path) -> dict | None:
+    """The passing verification record of exactly these file bytes, or None (missing, failed, stale,
+    or not a verification record)."""
+    import json
+
+    rec = record_path(results_path)
+    try:
+        data = json.loads(rec.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or data.get("format") != "factorynav-verification":
+        return None
+    if not data.get("ok") or data.get("results_sha256") != _sha256(Path(results_path)) or not data.get("episodes_verified"):
+        return None
+    return data

@@ -407,3 +407,23 @@ def test_bad_reset_options_reward_config_and_actions(make_shared_env):
         env.step("forward")
     with pytest.raises(ValueError, match=r"reward_config must be a dict .*got list \[1, 2\]; accepted keys: \['r_c'"):
         make_env("FactoryNav-Region1-v0", reward_config=[1, 2])
+
+
+def test_a_verification_record_marks_the_run_verified_for_those_bytes_only(tmp_path):
+    """`verify --record` writes a record the leaderboard shows; a changed file loses its mark."""
+    from factorynav.benchmark.cli import main
+    from factorynav.leaderboard import tables
+    from factorynav.leaderboard.verify import record_path, verification_of
+
+    res = tmp_path / "random" / "FactoryNav-Region1-v0-heldout-seed0.jsonl"
+    assert main(["evaluate", "--agent", "random", "--task", "FactoryNav-Region1-v0", "--episodes", "2",
+                 "--out", str(res), "--no-progress", "--wandb-mode", "disabled"]) == 0
+    assert verification_of(res) is None
+    assert main(["verify", str(res), "--episodes", "2", "--record"]) == 0
+    rec = verification_of(res)
+    assert rec and sorted(rec["episodes_verified"]) == [0, 1] and record_path(res).is_file()
+    built = tables.build([res], tmp_path / "board", require_complete=False)
+    assert "✓ 2 episodes" in (tmp_path / "board" / "LEADERBOARD.md").read_text()
+    assert built["headers"][0]["verification"]["results_sha256"] == rec["results_sha256"]
+    res.write_text(res.read_text().replace('"wall_time_s": ', '"wall_time_s": 1', 1))  # other bytes
+    assert verification_of(res) is None

@@ -210,6 +210,15 @@ def cmd_evaluate(args) -> None:
     summary = evaluate(cfg)
     print(f"{args.agent} on {args.task}/{args.split}: {format_summary(summary)}")
     print(f"results: {cfg.results_path()}")
+    _fail_on_agent_errors(args, [summary])
+
+
+def _fail_on_agent_errors(args, summaries) -> None:
+    """A CI job must see a run whose agent raised: non-zero exit unless --allow-errors."""
+    errors = sum(s["errors"] for s in summaries)
+    if errors and not args.allow_errors:
+        raise CliError(f"{errors} episode(s) ended with an agent error (see the results file's `error` fields); "
+                       "pass --allow-errors to exit 0 anyway")
 
 
 def cmd_benchmark(args) -> None:
@@ -224,12 +233,15 @@ def cmd_benchmark(args) -> None:
     for s in splits:
         _check_choice(s, list(ep.SPLITS), "split")
     _writable_dir(Path(args.results_dir), "--results-dir")
+    summaries = []
     for split in splits:
         for task in tasks:
             name = args.agent.replace(":", "_").replace("/", "_")
             out = Path(args.results_dir) / name / f"{task}-{split}-seed{args.seed}.jsonl"
             summary = evaluate(_eval_config(args, task, split, str(out)))
+            summaries.append(summary)
             print(f"{task:24s} {split:8s} {format_summary(summary)}", flush=True)
+    _fail_on_agent_errors(args, summaries)
 
 
 def cmd_validate(args) -> None:
@@ -349,6 +361,8 @@ def _add_eval_args(s) -> None:
     s.add_argument("--ray-address", default=None,
                    help="shard the episodes over Ray actors instead: local, auto, or ray://host:port")
     s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--allow-errors", action="store_true",
+                   help="exit 0 even when episodes ended with an agent error (default: exit 2)")
     _add_time_limit_arg(s)
     _add_wandb_args(s)
 
@@ -366,8 +380,18 @@ def _add_wandb_args(s) -> None:
     s.add_argument("--wandb-dir", default=None, help="where wandb writes (default: ./wandb)")
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("factorynav")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="factorynav", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=f"factorynav {_version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 

@@ -48,7 +48,7 @@ def log_evaluation(header: dict, records: list[dict], summary: dict, project: st
         for k, v in summary.items():
             run.summary[f"eval/{k}"] = v
         table = wandb.Table(columns=EPISODE_COLUMNS, data=[[r.get(c) for c in EPISODE_COLUMNS] for r in records])
-        run.log({"eval/episodes": table})
+        run.log({"eval/episode_records": table})  # "eval/episodes" is the summary's episode count
         return run.id
     finally:
         run.finish()

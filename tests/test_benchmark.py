@@ -294,7 +294,8 @@ def test_wandb_offline_run_records_config_summary_and_table(tmp_path):
     assert logged["config"]["episodes_hash"] == read_run(tmp_path / "w.jsonl").header["episodes_hash"]
     assert logged["summary"]["eval/success_rate"] == s["success_rate"]
     assert logged["summary"]["eval/episodes"] == 3
-    (table,) = logged["tables"].values()
+    (name, table), = logged["tables"].items()
+    assert "episode_records" in name  # its own key, not the count's
     assert len(table["data"]) == 3 and "spl" in table["columns"]
     ids = [row[table["columns"].index("episode_id")] for row in table["data"]]
     assert sorted(ids) == ["R4-heldout-000", "R4-heldout-001", "R4-heldout-002"]
@@ -305,3 +306,23 @@ def test_json_roundtrip_of_records_is_exact(tmp_path):
     evaluate(EvalConfig(agent="random", task="FactoryNav-Region1-v0", episodes=1, out=str(out), **QUIET))
     lines = out.read_text().splitlines()
     assert json.loads(lines[0])["type"] == "header" and json.loads(lines[1])["type"] == "episode"
+
+
+def test_cli_exits_non_zero_when_an_agent_errored(tmp_path, monkeypatch, capsys):
+    """A CI job must be able to tell: every episode failing with an agent error is exit 2, not 0."""
+    from factorynav.benchmark.cli import main
+
+    (tmp_path / "raising_agent.py").write_text(
+        "from factorynav.benchmark.agents import Agent\n"
+        "class Raising(Agent):\n"
+        "    def act(self, observation, privileged=None):\n"
+        "        raise RuntimeError('boom')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    base = ["evaluate", "--agent", "raising_agent:Raising", "--task", "FactoryNav-Region1-v0", "--episodes", "2",
+            "--no-progress", "--wandb-mode", "disabled"]
+    assert main(base + ["--out", str(tmp_path / "a.jsonl")]) == 2
+    assert main(base + ["--out", str(tmp_path / "b.jsonl"), "--allow-errors"]) == 0
+    assert "agent error" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out.startswith("factorynav 0.")

@@ -47,6 +47,8 @@ def _planner_for(occupancy) -> ClearancePlanner:
 
 @register_agent("oracle")
 class OracleAgent(Agent):
+    """Privileged: Dijkstra with a clearance penalty on the occupancy grid, then pure pursuit; the solvability check."""
+
     version = "1"
     privileged = True
 

@@ -10,6 +10,8 @@ from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 @register_agent("random")
 class RandomAgent(Agent):
+    """Uniformly random (linear, angular) velocity commands, seeded per episode: the floor of every table."""
+
     version = "1"
 
     def __init__(self, seed: int = 0):

@@ -326,3 +326,11 @@ def test_cli_exits_non_zero_when_an_agent_errored(tmp_path, monkeypatch, capsys)
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
     assert exit_.value.code == 0 and capsys.readouterr().out.startswith("factorynav 0.")
+
+
+def test_every_builtin_agent_describes_itself():
+    from factorynav.benchmark.agents import list_agents
+
+    for entry in list_agents():
+        if entry.source == "builtin":
+            assert (entry.factory.__doc__ or "").strip(), f"{entry.name} has no description for `factorynav agents`"

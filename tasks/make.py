@@ -41,7 +41,7 @@ class GymnasiumEnv(gym.Wrapper):
     def spec(self) -> EnvSpec:
         """A spec that rebuilds this very env (gymnasium cannot replay ManiSkill's own wrappers)."""
         base = self.env.unwrapped
-        return EnvSpec(id=base.task.task_id, entry_point=make_env, disable_env_checker=True,
+        return EnvSpec(id=base.task.task_id, entry_point="factorynav.tasks.make:make_env", disable_env_checker=True,
                        order_enforce=False, max_episode_steps=None,
                        kwargs=dict(task_id=base.task.task_id, max_episode_steps=self.max_episode_steps,
                                    **self._make_kwargs))
@@ -73,6 +73,9 @@ class GymnasiumEnv(gym.Wrapper):
             return self._obs(obs), self._info(info)
 
     def render(self):
+        if self.env.unwrapped.render_mode is None:  # gymnasium's convention: warn, return None
+            gym.logger.warn("render() was called without a render mode; make the env with render_mode='rgb_array'")
+            return None
         frame = self.env.render()
         if isinstance(frame, torch.Tensor):
             frame = frame[0].cpu().numpy()

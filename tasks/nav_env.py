@@ -113,6 +113,9 @@ class TaskSpec:
 
 
 class FactoryNavEnv(BaseEnv):
+    # Only what renders off-screen: ManiSkill's "human" opens a viewer window, which a headless
+    # benchmark machine cannot (and gymnasium's checker would try every listed mode).
+    metadata = {"render_modes": ("rgb_array",), "render_fps": CONTROL_FREQ}
     SUPPORTED_ROBOTS = [robot_lib.DiffDriveBase.uid]
     SUPPORTED_OBS_MODES = ("rgb+depth",)
     SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
@@ -131,6 +134,9 @@ class FactoryNavEnv(BaseEnv):
             raise ValueError(f"unsupported reward_mode {kwargs['reward_mode']!r}; accepted: {list(self.SUPPORTED_REWARD_MODES)}")
         if robot_uids != robot_lib.DiffDriveBase.uid:
             raise ValueError(f"unsupported robot {robot_uids!r}; accepted: {self.SUPPORTED_ROBOTS}")
+        if kwargs.get("render_mode") not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"unsupported render_mode {kwargs['render_mode']!r}; accepted: None, "
+                             f"{', '.join(map(repr, self.metadata['render_modes']))} (a viewer window needs a display)")
         self.split = split
         self.reward_config = RewardConfig.from_overrides(reward_config)
         self.plan = fp.build_plan(plan_seed)

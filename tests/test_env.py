@@ -19,11 +19,25 @@ ALL_TASKS = list(T.TASKS)
 
 
 @pytest.mark.parametrize("task_id", ALL_TASKS)
-def test_check_env_passes(make_shared_env, task_id):
+def test_check_env_passes_with_its_defaults(make_shared_env, task_id):
+    """Gymnasium's checker as it is, render checks included (it remakes the env from its spec
+    for every listed render mode)."""
     env = make_shared_env(task_id, "train")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # advice about wrappers/asymmetric boxes, not failures
-        check_env(env, skip_render_check=True)
+        check_env(env)
+    assert env.metadata["render_modes"] == ("rgb_array",) and env.metadata["render_fps"] == 10
+    assert gym.envs.registration.EnvSpec.from_json(env.spec.to_json()).entry_point == "factorynav.tasks.make:make_env"
+
+
+def test_render_modes_follow_gymnasium(make_shared_env):
+    env = make_shared_env("FactoryNav-Region1-v0", "train")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert env.render() is None  # no render mode: a warning, no picture
+    assert any("render mode" in str(w.message) for w in caught)
+    with pytest.raises(ValueError, match="unsupported render_mode 'human'"):
+        T.make_env("FactoryNav-Region1-v0", render_mode="human")
 
 
 def test_heldout_split_passes_check_env(make_shared_env):

@@ -94,12 +94,19 @@ def check_task_id(task_id: str) -> str:
     return task_id
 
 
-def make_env(task_id: str, split: str = "train", max_episode_steps: int | None = None, **kwargs) -> gym.Env:
+def make_env(task_id: str, split: str = "train", max_episode_steps: int | None = None,
+             normalized_actions: bool = False, **kwargs) -> gym.Env:
     """One env on the CPU backend with numpy observations, e.g. for `check_env` or an agent.
 
-    `max_episode_steps` defaults to the task's limit; other kwargs go to the env (`reward_config`,
-    `render_mode`, ...)."""
+    `max_episode_steps` defaults to the task's limit; `normalized_actions=True` takes actions in
+    [-1, 1]^2 (mapped linearly onto [0, 1] m/s x [-1.5, 1.5] rad/s, as RL libraries expect) instead of
+    the paper's physical units; other kwargs go to the env (`reward_config`, `render_mode`, ...)."""
     check_task_id(task_id)
+    if not isinstance(normalized_actions, bool):
+        raise ValueError(f"normalized_actions must be True or False, got {normalized_actions!r}")
+    if normalized_actions:
+        return gym.wrappers.RescaleAction(make_env(task_id, split, max_episode_steps, **kwargs),
+                                          min_action=-1.0, max_action=1.0)
     for reserved in ("num_envs", "sim_backend"):
         if reserved in kwargs:
             raise ValueError(f"make_env makes one CPU env; {reserved!r} is not accepted here "

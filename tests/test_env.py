@@ -287,3 +287,18 @@ def test_target_cube_marks_the_target_in_the_split_colour(make_shared_env):
         body = base.target_cube._objs[0].find_component_by_type(__import__("sapien").render.RenderBodyComponent)
         color = body.render_shapes[0].material.base_color
         assert tuple(round(c, 3) for c in color) == tuple(round(c, 3) for c in TARGET_COLORS[split])
+
+
+def test_normalized_actions_map_onto_the_physical_range():
+    env = T.make_env("FactoryNav-Region1-v0", normalized_actions=True)
+    try:
+        assert np.allclose(env.action_space.low, -1) and np.allclose(env.action_space.high, 1)
+        env.reset(seed=0)
+        obs, *_ = env.step(np.array([-1.0, 1.0], np.float32))
+        assert np.allclose(obs["prev_velocity"], [0.0, 1.5], atol=1e-5)  # stand still, turn left at full rate
+        obs, *_ = env.step(np.array([0.0, -0.5], np.float32))
+        assert np.allclose(obs["prev_velocity"], [0.5, -0.75], atol=1e-5)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="normalized_actions"):
+        T.make_env("FactoryNav-Region1-v0", normalized_actions="yes")

@@ -301,6 +301,8 @@ class FactoryNavEnv(BaseEnv):
         self._submit_render()
         info = self.get_info()
         reward = self.get_reward(obs=None, action=action, info=info)
+        # V(t-1) and R(t-1) follow the step in every reward mode ("none" included), not the reward code
+        self.prev_velocity, self.last_reward = action, reward.to(torch.float32)
         obs = self.get_obs(info)
         terminated = info["success"] | info["fail"]
         self._last_obs = obs
@@ -408,14 +410,10 @@ class FactoryNavEnv(BaseEnv):
             reward = torch.from_numpy(eq2_reward(np, self.reward_config, self.prev_distance.numpy(),
                                                  self.distance.numpy(), action.numpy(), self.collided.numpy(),
                                                  self.arrived.numpy()))
-        self.last_reward = reward
-        self.prev_velocity = action
         return reward
 
     def compute_sparse_reward(self, obs, action, info):
-        r = super().compute_sparse_reward(obs, action, info).float()
-        self.last_reward, self.prev_velocity = r, action
-        return r
+        return super().compute_sparse_reward(obs, action, info).float()
 
     # --- observations ---------------------------------------------------------------------------
     def get_obs(self, info: dict | None = None, unflattened: bool = False):

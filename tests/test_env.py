@@ -302,3 +302,30 @@ def test_normalized_actions_map_onto_the_physical_range():
         env.close()
     with pytest.raises(ValueError, match="normalized_actions"):
         T.make_env("FactoryNav-Region1-v0", normalized_actions="yes")
+
+
+@pytest.mark.parametrize("reward_mode", ["none", "sparse"])
+def test_previous_velocity_and_reward_follow_the_step_in_every_reward_mode(reward_mode):
+    env = T.make_env("FactoryNav-Region2-v0", reward_mode=reward_mode)
+    try:
+        env.reset(seed=0)
+        obs, reward, *_ = env.step(np.array([0.4, -0.3], np.float32))
+        assert np.allclose(obs["prev_velocity"], [0.4, -0.3])
+        assert obs["prev_reward"][0] == pytest.approx(reward)
+        obs, reward, *_ = env.step(np.array([0.1, 0.6], np.float32))
+        assert np.allclose(obs["prev_velocity"], [0.1, 0.6])  # it moves on: not frozen at the reset's zeros
+    finally:
+        env.close()
+
+
+def test_reward_override_changes_the_reward_itself():
+    """Not only stored: a stronger time penalty lowers every step's reward by exactly the difference."""
+    rewards = {}
+    for c_t in (-0.03, -1.0):
+        env = T.make_env("FactoryNav-Region2-v0", reward_config={"c_t": c_t})
+        try:
+            env.reset(seed=3, options={"episode_index": 3})
+            rewards[c_t] = [env.step(np.array([0.3, 0.1], np.float32))[1] for _ in range(5)]
+        finally:
+            env.close()
+    assert np.allclose(np.subtract(rewards[-0.03], rewards[-1.0]), 0.97, atol=1e-4)

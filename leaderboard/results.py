@@ -3,7 +3,7 @@
 A results file is JSON Lines. Line 1 is the header:
 
     {"format": "factorynav-results", "version": 1, "type": "header",
-     "agent": {"name", "spec", "version", "privileged", "checkpoint_hash", "kwargs"},
+     "agent": {"name", "spec", "version", "privileged", "localized", "checkpoint_hash", "kwargs"},
      "task", "split", "seed", "episodes_hash", "date", "code_revision", "factorynav_version"}
 
 every further line one episode:
@@ -32,7 +32,7 @@ from pathlib import Path
 RESULTS_FORMAT = "factorynav-results"
 RESULTS_VERSION = 1
 IDENTITY_FIELDS = ("task", "split", "seed", "episodes_hash")
-AGENT_IDENTITY_FIELDS = ("spec", "version", "checkpoint_hash", "kwargs")
+AGENT_IDENTITY_FIELDS = ("spec", "version", "privileged", "localized", "checkpoint_hash", "kwargs")
 
 EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
     "episode_id": (str,), "episode_index": (int,), "success": (bool,), "collision": (bool,),

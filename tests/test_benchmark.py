@@ -223,6 +223,12 @@ def test_resuming_into_another_runs_file_is_refused(tmp_path):
         evaluate(EvalConfig(agent="random", task="FactoryNav-Region1-v0", episodes=1, seed=1, out=str(out), **QUIET))
     with pytest.raises(ResultsError, match="agent.spec"):
         evaluate(EvalConfig(agent="test_straight", task="FactoryNav-Region1-v0", episodes=1, out=str(out), **QUIET))
+    # an agent whose `localized` changed between the runs is another run too
+    header = json.loads(out.read_text().splitlines()[0])
+    header["agent"]["localized"] = True
+    out.write_text("\n".join([json.dumps(header)] + out.read_text().splitlines()[1:]) + "\n")
+    with pytest.raises(ResultsError, match="agent.localized"):
+        evaluate(EvalConfig(agent="random", task="FactoryNav-Region1-v0", episodes=1, out=str(out), **QUIET))
 
 
 def test_bad_evaluation_requests():

@@ -117,6 +117,7 @@ def cmd_generate_episodes(args) -> None:
         if not same:
             raise CliError("regenerated episodes differ from the shipped file")
         return
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     print(ep.write(payload, Path(args.out)))
     print(json.dumps(payload["episode_stats"], indent=1))
 
@@ -422,7 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_speed)
 
     s = sub.add_parser("generate-episodes", help="(maintainers) regenerate the episodes file")
-    s.add_argument("--out", default=None, help="where to write (default: the shipped file)")
+    s.add_argument("--out", default=None, help="where to write (default: outputs/episodes_v<N>.json; "
+                   "maintainers replace the shipped file with --out tasks/data/episodes_v<N>.json)")
     s.add_argument("--check", action="store_true", help="only check that generation reproduces the shipped file")
     s.set_defaults(func=cmd_generate_episodes)
 
@@ -441,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("benchmark", help="evaluate an agent on every task and split into a results folder")
     s.add_argument("--tasks", default="all", help="comma-separated task ids, or all")
     s.add_argument("--splits", default="both", help="train, validation, heldout, a comma list, both (train and heldout: the scored splits) or all")
-    s.add_argument("--results-dir", default="leaderboard/results")
+    s.add_argument("--results-dir", default="outputs/results", help="where results files go (default: outputs/results; the shipped ones are in leaderboard/results)")
     _add_eval_args(s)
     s.set_defaults(func=cmd_benchmark)
 
@@ -486,9 +488,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="outputs/curves")
     s.set_defaults(func=cmd_curves)
 
-    s = sub.add_parser("leaderboard", help="rebuild the leaderboard page, tables and figures from results files")
+    s = sub.add_parser("leaderboard", help="rebuild the leaderboard page, tables, figures and site from results files")
     s.add_argument("--results-dir", default="leaderboard/results")
-    s.add_argument("--out", default="leaderboard")
+    s.add_argument("--out", default="outputs/leaderboard",
+                   help="default outputs/leaderboard; maintainers regenerate the shipped page with --out leaderboard")
     _add_wandb_args(s)
     s.set_defaults(func=cmd_leaderboard)
     return p
@@ -500,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "out", "") is None and args.command == "generate-episodes":
         from factorynav.tasks.episodes import DEFAULT_EPISODES_PATH
 
-        args.out = str(DEFAULT_EPISODES_PATH)
+        args.out = str(Path("outputs") / DEFAULT_EPISODES_PATH.name)
     from factorynav.tasks.episodes import EpisodeFileError
 
     if getattr(args, "wandb_mode", "offline") not in ("offline", "online", "disabled"):

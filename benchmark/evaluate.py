@@ -37,6 +37,9 @@ from factorynav.benchmark.agents import Agent, Localization, PrivilegedState, bu
 from factorynav.leaderboard import results as results_io
 
 
+DEFAULT_RESULTS_DIR = "outputs/results"  # writers default to outputs/; the shipped results are data in leaderboard/results
+
+
 @dataclass
 class EvalConfig:
     agent: str
@@ -62,7 +65,7 @@ class EvalConfig:
         if self.out:
             return Path(self.out)
         safe = self.agent.replace(":", "_").replace("/", "_")
-        return Path("results") / safe / f"{self.task}-{self.split}-seed{self.seed}.jsonl"
+        return Path(DEFAULT_RESULTS_DIR) / safe / f"{self.task}-{self.split}-seed{self.seed}.jsonl"
 
 
 def _check_action(action) -> np.ndarray:

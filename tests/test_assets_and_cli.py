@@ -53,7 +53,7 @@ def test_cli_lists_tasks():
 
 @pytest.mark.parametrize("args,message", [
     (("render-episode", "--task", "FactoryNav-Region9-v0"), "unknown task 'FactoryNav-Region9-v0'; accepted:"),
-    (("render-episode", "--task", "FactoryNav-Region1-v0", "--split", "val"), "unknown split 'val'; accepted: train, heldout"),
+    (("render-episode", "--task", "FactoryNav-Region1-v0", "--split", "val"), "unknown split 'val'; accepted: train, validation, heldout"),
     (("render-episode", "--task", "FactoryNav-Region1-v0", "--episode", "500"), "out of range"),
     (("speed", "--steps", "3"), "--steps must be at least 100"),
 ])

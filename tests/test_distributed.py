@@ -200,3 +200,17 @@ def test_sampled_actions_are_seeded_and_greedy_ones_are_the_mean(tmp_path):
         build_agent("lstm_ppo", sample="yes")
     with pytest.raises(AgentError, match="sample must be true or false"):
         build_agent("distributed_lstm_ppo", models=str(models), region_source="true", sample=1)
+
+
+def test_replan_frames_is_an_agent_option(tmp_path):
+    import numpy as np
+
+    from factorynav.baselines.distributed.agent import DistributedLSTMPPOAgent
+    from factorynav.benchmark.agents import Localization
+
+    agent = DistributedLSTMPPOAgent(models=str(_small_models(tmp_path / "m")), region_source="true", replan_frames=4)
+    obs = {"rgb": np.zeros((48, 64, 3), np.uint8), "depth": np.ones((24, 32, 1), np.float32),
+           "target": np.array([7.0, 0.0], np.float32), "prev_velocity": np.zeros(2, np.float32),
+           "prev_reward": np.zeros(1, np.float32)}
+    agent.act(obs, Localization(pose=(-12.0, 12.0, 0.0), target=(5.0, 12.0)))
+    assert agent.tracker.replan_frames == 4 and agent.tracker.route == [1, 2]

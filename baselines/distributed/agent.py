@@ -125,7 +125,7 @@ class DistributedLSTMPPOAgent(Agent):
 
     def __init__(self, models: str | None = None, region_source: str = "classifier", classifier: str | None = None,
                  confirm_frames: int = 3, cooldown_steps: int = 15, near_channel_m: float = 3.0,
-                 sample: bool = False):
+                 replan_frames: int = 15, sample: bool = False):
         if not isinstance(sample, bool):
             raise AgentError(f"sample must be true or false, got {sample!r}")
         if region_source not in REGION_SOURCES:
@@ -146,6 +146,7 @@ class DistributedLSTMPPOAgent(Agent):
         self.graph = ChannelGraph.factory()
         self.reward = RewardConfig()
         self.confirm_frames, self.cooldown_steps = int(confirm_frames), int(cooldown_steps)
+        self.replan_frames = int(replan_frames)
         self.near_channel_m = float(near_channel_m)
         h = hashlib.sha256()
         for r in sorted(self.nets):
@@ -213,7 +214,8 @@ class DistributedLSTMPPOAgent(Agent):
         recognised = self.recognise(observation, pose)
         if self.tracker is None:
             goal = fp.region_of(*target)
-            self.tracker = HandoverTracker(self.graph, goal, self.confirm_frames, self.cooldown_steps)
+            self.tracker = HandoverTracker(self.graph, goal, self.confirm_frames, self.cooldown_steps,
+                                           self.replan_frames)
             self.tracker.start(recognised, pose[:2])
             self.events.append(dict(step=self._t, kind="start", region=recognised, pose=list(pose),
                                     route=list(self.tracker.route)))

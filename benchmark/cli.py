@@ -11,7 +11,10 @@
     factorynav benchmark --agent A           evaluate on all five tasks and both splits
     factorynav validate FILE...              check results files against the schema, episodes and task
     factorynav verify FILE                   re-run a sample of a results file's episodes and compare
-    factorynav leaderboard                   rebuild tables, figures and LEADERBOARD.md from results
+    factorynav reproduce                     the main job: Table I and every artefact from the shipped models
+    factorynav retrain --dry-run             every learned model from scratch (four resumable steps)
+    factorynav curves RUN...                 training curves (cf. Fig. 5 and 6) of training runs
+    factorynav leaderboard                   rebuild tables, figures, LEADERBOARD.md and the site from results
 
 Every command answers bad input with one line naming what was wrong and what is accepted.
 """

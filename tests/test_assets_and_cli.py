@@ -73,3 +73,11 @@ def test_cli_draws_the_map_and_a_first_person_strip(tmp_path):
     strip = iio.imread(tmp_path / "first_person_rgbd.png")
     assert m.shape[0] > 500 and m.shape[1] > 500
     assert strip.shape[1] == 4 * (64 + 2 + 64) and strip.std() > 10
+
+
+def test_cli_docstring_lists_every_command():
+    from factorynav.benchmark import cli
+
+    commands = cli.build_parser()._subparsers._group_actions[0].choices
+    for name in commands:
+        assert f"factorynav {name}" in cli.__doc__, name

@@ -308,7 +308,7 @@ def train(cfg: TrainConfig) -> dict:
                        (float(np.mean(recent)) if recent else None),
                        episode_return_last100=(float(np.mean([h["ret"] for h in last100])) if last100 else None),
                        policy_loss=pg_l, value_loss=v_l, entropy=ent_v,
-                       env_steps_per_s=T * N / dt, env_time_s=t_env, update_time_s=time.perf_counter() - t_learn,
+                       env_steps_per_s=float(valid_b.sum()) / dt,  # real steps, as global_step counts them env_time_s=t_env, update_time_s=time.perf_counter() - t_learn,
                        wall_s=state["wall_s"])
             if state["update"] % cfg.eval_every == 0:
                 t_eval = time.perf_counter()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -159,6 +160,11 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     assert meta["env_steps_total"] == state["env_steps"] and meta["expert_labels_total"] == state["expert_steps"]
     loaded = torch.load(tmp_path / "models" / "region1.pt", weights_only=True)
     assert "optimizer" not in loaded and loaded["recipe"] == "dagger"
+    assert "| region1 | FactoryNav-Region1-v0 |" in (tmp_path / "models" / "README.md").read_text()
+    # a run that only ran out of rounds goes on when given more
+    more = dagger.train(dataclasses.replace(cfg, rounds=3))
+    assert more["round"] == 3 and more["env_steps"] > state["env_steps"]
+    assert [json.loads(x)["round"] for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()] == [1, 2, 3]
 
 
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):

@@ -292,8 +292,8 @@ def train(cfg: DaggerConfig) -> dict:
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)
     _truncate_log(run_dir / "log.jsonl", state["round"])
-    if state["done"]:
-        return state
+    if _stopped_by_rule(state, cfg) or state["round"] >= cfg.rounds:
+        return state  # finished; a run that only ran out of rounds goes on when given more (--rounds)
     pool: list[dict] = []
     for k in range(state["round"]):
         f = run_dir / "data" / f"round_{k:02d}.npz"
@@ -356,7 +356,7 @@ def train(cfg: DaggerConfig) -> dict:
                        mixed_success=float(np.mean([e["success"] for e in episodes if not e["check"]])),
                        collect_s=round(t_collect, 1), fit_s=round(t_fit, 1), validate_s=round(t_val, 1),
                        env_steps_per_s=round(steps / t_collect, 1), wall_s=round(state["wall_s"], 1))
-            stop = (val >= cfg.stop_at or state["rounds_since_best"] >= cfg.patience) and state["round"] >= cfg.min_rounds
+            stop = _stopped_by_rule(state, cfg, val)
             state["done"] = stop or state["round"] >= cfg.rounds
             _save(last, _payload(net, opt, cfg, state, rng))
             log.write(json.dumps(row) + "\n")
@@ -430,6 +430,13 @@ def write_models_readme(models_dir: Path) -> Path:
     path = Path(models_dir) / "README.md"
     path.write_text(text)
     return path
+
+
+def _stopped_by_rule(state: dict, cfg: DaggerConfig, last_validation: float | None = None) -> bool:
+    """The paper's rule on validation success: stop at `stop_at`, or after `patience` rounds without
+    a better check (never before `min_rounds`)."""
+    val = state["best_validation"] if last_validation is None else last_validation
+    return (val >= cfg.stop_at or state["rounds_since_best"] >= cfg.patience) and state["round"] >= cfg.min_rounds
 
 
 def _default_episodes():

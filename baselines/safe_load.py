@@ -34,7 +34,7 @@ def load_data(path: str | Path, what: str = "checkpoint"):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        if "Weights only load failed" in str(e):
+        if "Weights only load failed" in str(e) and "GLOBAL" in str(e):  # it names a callable to run
             raise CheckpointError(f"{path}: refused to load this {what}: it holds code or objects other than "
                                   f"tensors and plain data ({_reason(e)}); checkpoints are loaded as data only "
                                   "(torch.load weights_only=True), nothing in it was run") from None

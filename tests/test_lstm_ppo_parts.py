@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, count_parameters, preprocess
@@ -182,7 +183,7 @@ def test_learning_on_the_target_in_view_variant(tmp_path):
     state = train(TrainConfig(task="FactoryNav-Region2-v0", seed=0, episodes_path=str(episodes), max_episode_steps=40,
                               num_steps=128, lr=1e-3, total_env_steps=8000, eval_every=8, eval_episodes=20,
                               patience=100, run_dir=str(tmp_path / "run"), wandb_mode="disabled"))
-    trained = [h["heldout_success"] for h in state["evals"]]
+    trained = [h["heldout_success"] for h in state["evals"]]  # the checks run on the variant's validation split
     assert random_success <= 0.25
     assert max(trained) >= 0.7 and max(trained) >= random_success + 0.45, (random_success, trained)
 
@@ -224,3 +225,23 @@ def test_channel_share_is_checked_and_sets_the_mix():
         train = curriculum.region_curriculum(4, channel_share=share)["tasks"]["FactoryNav-Region4-v0"]["train"]
         shares.append(sum("-sub-" in e["episode_id"] for e in train) / len(train))
     assert abs(shares[0] - 0.25) < 0.06 and abs(shares[1] - 0.6) < 0.06, shares
+
+
+def test_truncation_bootstrap_only_where_the_time_limit_cut():
+    from factorynav.baselines.lstm_ppo.train import truncation_bootstrap
+
+    r = torch.tensor([1.0, 1.0, 1.0])
+    v = torch.tensor([5.0, 5.0, 5.0])
+    out = truncation_bootstrap(r, v, torch.tensor([True, False, False]), 0.9)
+    assert torch.allclose(out, torch.tensor([5.5, 1.0, 1.0]))
+
+
+def test_std_in_normalised_units_scales_with_the_action_range():
+    from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig
+
+    feat = torch.zeros(1, 128)
+    phys = LocalRegionNet(NetConfig(init_log_std=0.0)).heads(feat)[0].stddev
+    norm = LocalRegionNet(NetConfig(init_log_std=0.0, std_units="normalised")).heads(feat)[0].stddev
+    assert torch.allclose(phys, torch.ones(1, 2)) and torch.allclose(norm, torch.tensor([[0.5, 1.5]]))
+    with pytest.raises(ValueError, match="std_units"):
+        NetConfig(std_units="metres")

@@ -126,7 +126,7 @@ def target_in_view(region: int = 2, episodes: int = 40, distance: float = 2.5, m
     occ = occupancy_for(base["generation"]["plan_seed"])
     rng = np.random.default_rng(seed)
     x0, y0, x1, y1 = fp.REGION_BY_INDEX[region].bounds
-    split_eps: dict[str, list] = {"train": [], "heldout": []}
+    split_eps: dict[str, list] = {split: [] for split in ep.SPLITS}
     for split, eps in split_eps.items():
         while len(eps) < episodes:
             x, y = rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)

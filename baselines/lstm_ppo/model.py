@@ -31,6 +31,13 @@ class NetConfig:
     lstm_hidden: int = 128
     lstm_layers: int = 2
     init_log_std: float = -0.5
+    # "physical": one std per action in m/s and rad/s (the shipped models); "normalised": per-action
+    # std in units of half the action range, so one value means the same spread for speed and turn
+    std_units: str = "physical"
+
+    def __post_init__(self):
+        if self.std_units not in ("physical", "normalised"):
+            raise ValueError(f"std_units must be 'physical' or 'normalised', got {self.std_units!r}")
 
 
 def preprocess(obs: dict, device=None) -> dict:
@@ -96,7 +103,8 @@ class LocalRegionNet(nn.Module):
     def heads(self, feat: torch.Tensor):
         span = (self.action_high - self.action_low) / 2
         mean = self.action_low + span * (torch.tanh(self.mean(feat)) + 1)
-        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean)), self.value(feat).squeeze(-1)
+        std = self.log_std.exp() * (span if self.cfg.std_units == "normalised" else 1.0)
+        return torch.distributions.Normal(mean, std.expand_as(mean)), self.value(feat).squeeze(-1)
 
 
 def count_parameters(model: nn.Module) -> int:

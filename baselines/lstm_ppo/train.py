@@ -54,6 +54,7 @@ class TrainConfig:
     gae_lambda: float = 0.95
     clip_coef: float = 0.2
     ent_coef: float = 0.0
+    bootstrap_truncation: bool = True  # a time-limit cut is not a terminal state: add gamma * V(s_T) (Pardo et al. 2018)
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     reward_scale: float = 0.1
@@ -184,7 +185,7 @@ def train(cfg: TrainConfig) -> dict:
               + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:
         init = load_checkpoint(cfg.init_from)
-        if init["config"]["net"] != dataclasses.asdict(cfg.net):
+        if NetConfig(**init["config"]["net"]) != cfg.net:
             raise ValueError(f"--init-from {cfg.init_from} has network {init['config']['net']}, "
                              f"this run {dataclasses.asdict(cfg.net)}")
         net.load_state_dict(init["model"])
@@ -237,6 +238,10 @@ def train(cfg: TrainConfig) -> dict:
                     feat, lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool), lstm)
                     dist, value = net.heads(feat[0])
                     action = dist.sample()
+                if cfg.bootstrap_truncation and buf["reward"]:
+                    # this step's input is the last observation of an env cut at the time limit one step
+                    # ago (its reset comes now), with that episode's LSTM state: value = V(s_T)
+                    buf["reward"][-1] = truncation_bootstrap(buf["reward"][-1], value, truncated, cfg.gamma)
                 t0 = time.perf_counter()
                 obs, reward, term, trunc, info = envs.step(action.numpy())
                 t_env += time.perf_counter() - t0
@@ -258,6 +263,7 @@ def train(cfg: TrainConfig) -> dict:
                     envs.set_autoreset_options(int(n), {"episode_index": current[n]})
                 start_next = torch.as_tensor(prev_done)  # the reset step just returned a first observation
                 prev_done = done & valid
+                truncated = torch.as_tensor(trunc & ~term & valid)
                 state["global_step"] += int(valid.sum())
             with torch.no_grad():
                 x = preprocess(obs)
@@ -265,6 +271,8 @@ def train(cfg: TrainConfig) -> dict:
                 feat, _ = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool),
                                      (lstm[0] * keep, lstm[1] * keep))
                 _, last_value = net.heads(feat[0])
+            if cfg.bootstrap_truncation:
+                buf["reward"][-1] = truncation_bootstrap(buf["reward"][-1], last_value, truncated, cfg.gamma)
             obs_b = {k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]}
             starts_b, values, rewards = torch.stack(buf["start"]), torch.stack(buf["value"]), torch.stack(buf["reward"])
             dones, valid_b = torch.stack(buf["done"]), torch.stack(buf["valid"]).float()
@@ -297,22 +305,28 @@ def train(cfg: TrainConfig) -> dict:
                     torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
                     opt.step()
                     with torch.no_grad():
+                        log_ratio = logp - gather(old_logp, mb, L)
+                        approx_kl = ((log_ratio.exp() - 1) - log_ratio)  # Schulman's low-variance estimator
+                        clipped = ((ratio - 1).abs() > cfg.clip_coef).float()
                         stats.append([float((pg * m).sum() / denom), float((v_loss * m).sum() / denom),
-                                      float((ent * m).sum() / denom)])
+                                      float((ent * m).sum() / denom), float((approx_kl * m).sum() / denom),
+                                      float((clipped * m).sum() / denom)])
             state["update"] += 1
             dt = time.perf_counter() - t_update
             state["wall_s"] += dt
-            pg_l, v_l, ent_v = np.mean(stats, 0)
+            pg_l, v_l, ent_v, kl_v, clip_v = np.mean(stats, 0)
             last100 = state["history"][-100:]
             row = dict(update=state["update"], env_steps=state["global_step"], train_success_last100=
                        (float(np.mean(recent)) if recent else None),
                        episode_return_last100=(float(np.mean([h["ret"] for h in last100])) if last100 else None),
-                       policy_loss=pg_l, value_loss=v_l, entropy=ent_v,
+                       policy_loss=pg_l, value_loss=v_l, entropy=ent_v, approx_kl=kl_v, clip_fraction=clip_v,
                        env_steps_per_s=float(valid_b.sum()) / dt,  # real steps, as global_step counts them env_time_s=t_env, update_time_s=time.perf_counter() - t_learn,
                        wall_s=state["wall_s"])
             if state["update"] % cfg.eval_every == 0:
                 t_eval = time.perf_counter()
                 sr = evaluate_heldout(net, eval_env, cfg.eval_episodes, cfg.seed)
+                # the check runs on the validation split since episodes v2; the key keeps the name the
+                # shipped (v1) logs use, where it was the held-out split
                 row["heldout_success"], row["eval_time_s"] = sr, time.perf_counter() - t_eval
                 state["wall_s"] += row["eval_time_s"]  # wall time counts the held-out checks too
                 row["wall_s"] = state["wall_s"]
@@ -342,6 +356,13 @@ def train(cfg: TrainConfig) -> dict:
         if wb:
             wb.finish()
     return state
+
+
+def truncation_bootstrap(reward: torch.Tensor, next_value: torch.Tensor, truncated: torch.Tensor,
+                         gamma: float) -> torch.Tensor:
+    """The rewards of a step with gamma * V(s_T) added where the episode was cut by the time limit
+    (not terminated): GAE then treats the cut as an end without pretending the future is worth 0."""
+    return reward + gamma * next_value * truncated.float()
 
 
 def _training_episodes(cfg: TrainConfig, run_dir: Path) -> str | None:

@@ -112,11 +112,12 @@ def register_agent(name: str | None = None, *, override: bool = False):
     def deco(cls):
         if not (inspect.isclass(cls) and issubclass(cls, Agent)):
             raise AgentError(f"@register_agent expects a subclass of factorynav.benchmark.agents.Agent, got {cls!r}")
-        key = name or cls.name or cls.__name__
+        own_name = cls.__dict__.get("name", "")  # not a parent's: a subclass registered anew has its own name
+        key = name or own_name or cls.__name__
         if key in _REGISTRY and not override and _REGISTRY[key].factory is not cls:
             raise AgentError(f"an agent named {key!r} is already registered ({_REGISTRY[key].source}); "
                              "pass override=True to replace it")
-        if not cls.name:
+        if not own_name:
             cls.name = key
         source = "builtin" if cls.__module__.startswith("factorynav.") else "decorator"
         _REGISTRY[key] = AgentEntry(key, cls, source)

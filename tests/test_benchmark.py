@@ -340,3 +340,11 @@ def test_every_builtin_agent_describes_itself():
     for entry in list_agents():
         if entry.source == "builtin":
             assert (entry.factory.__doc__ or "").strip(), f"{entry.name} has no description for `factorynav agents`"
+
+
+def test_a_registered_subclass_gets_its_own_name():
+    """lstm_dagger subclasses lstm_ppo: its results must say lstm_dagger, or the two share a table cell."""
+    from factorynav.benchmark.agents import resolve_agent
+
+    assert resolve_agent("lstm_dagger").name == "lstm_dagger" and resolve_agent("lstm_ppo").name == "lstm_ppo"
+    assert resolve_agent("distributed_lstm_dagger").name == "distributed_lstm_dagger"

@@ -170,5 +170,7 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):
     log = tmp_path / "log.jsonl"
     log.write_text("".join(json.dumps({"round": r}) + "\n" for r in (1, 2, 3)) + '{"round": 4, "tor')
-    dagger._truncate_log(log, 2)
+    from factorynav.baselines.lstm_ppo.train import truncate_log
+
+    assert truncate_log(log, 2, key="round") == 2  # round 3 and the torn line
     assert [json.loads(x)["round"] for x in log.read_text().splitlines()] == [1, 2]

@@ -268,7 +268,7 @@ def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
 
 # --- the loop ----------------------------------------------------------------------------------
 def train(cfg: DaggerConfig) -> dict:
-    from factorynav.baselines.lstm_ppo.train import load_checkpoint
+    from factorynav.baselines.lstm_ppo.train import resume_checkpoint, truncate_log
     from factorynav.tasks.episodes import episodes_for
 
     run_dir = Path(cfg.run_dir)
@@ -281,17 +281,13 @@ def train(cfg: DaggerConfig) -> dict:
     state = dict(round=0, env_steps=0, expert_steps=0, student_steps=0, best_validation=-1.0,
                  rounds_since_best=0, wall_s=0.0, done=False)
     last = run_dir / "last.pt"
-    if last.exists():
-        ck = load_checkpoint(last)
-        if ck["config"]["task"] != cfg.task:
-            raise ValueError(f"{last} belongs to a run on {ck['config']['task']}, not {cfg.task}")
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
+    ck = resume_checkpoint(last, cfg.task, net, opt)
+    if ck is not None:
         state.update(ck["state"])
         rng.bit_generator.state = ck["rng"]
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)
-    _truncate_log(run_dir / "log.jsonl", state["round"])
+    truncate_log(run_dir / "log.jsonl", state["round"], key="round")
     if _stopped_by_rule(state, cfg) or state["round"] >= cfg.rounds:
         return state  # finished; a run that only ran out of rounds goes on when given more (--rounds)
     pool: list[dict] = []
@@ -443,22 +439,6 @@ def _default_episodes():
     from factorynav.tasks.episodes import DEFAULT_EPISODES_PATH
 
     return DEFAULT_EPISODES_PATH
-
-
-def _truncate_log(path: Path, rounds: int) -> None:
-    """Keep the log rows of the rounds the checkpoint holds (a kill after the row, before the
-    checkpoint, must not leave a row that the resumed run writes again)."""
-    if not path.exists():
-        return
-    rows = [ln for ln in path.read_text().splitlines() if ln.strip()]
-    kept = []
-    for ln in rows:
-        try:
-            if json.loads(ln)["round"] <= rounds:
-                kept.append(ln)
-        except (json.JSONDecodeError, KeyError):
-            break  # a torn last line
-    path.write_text("".join(ln + "\n" for ln in kept))
 
 
 def _wandb(cfg: DaggerConfig, run_dir: Path):

@@ -118,6 +118,19 @@ def _rng_state(rng: np.random.Generator) -> dict:
     return dict(numpy=rng.bit_generator.state, torch=torch.get_rng_state())
 
 
+def resume_checkpoint(last: Path, task: str, net, opt) -> dict | None:
+    """A run's `last.pt` loaded into `net` and `opt` (None when the run is new); refused when it
+    belongs to another task. Shared by the PPO and DAgger trainers."""
+    if not last.exists():
+        return None
+    ck = load_checkpoint(last)
+    if ck["config"]["task"] != task:
+        raise ValueError(f"{last} belongs to a run on {ck['config']['task']}, not {task}")
+    net.load_state_dict(ck["model"])
+    opt.load_state_dict(ck["optimizer"])
+    return ck
+
+
 def _restore_rng(state: dict) -> np.random.Generator:
     rng = np.random.default_rng()
     rng.bit_generator.state = state["numpy"]
@@ -125,9 +138,9 @@ def _restore_rng(state: dict) -> np.random.Generator:
     return rng
 
 
-def _truncate_log(log: Path, update: int) -> int:
-    """Keep the log rows of updates 1..`update` (a resumed run writes the later ones again); returns
-    how many rows were dropped. A torn last line (killed mid-write) goes too."""
+def truncate_log(log: Path, update: int, key: str = "update") -> int:
+    """Keep the log rows whose `key` (update, or a DAgger round) is 1..`update` (a resumed run
+    writes the later ones again); returns how many rows were dropped. A torn last line goes too."""
     if not log.exists():
         return 0
     kept, dropped = [], 0
@@ -137,7 +150,7 @@ def _truncate_log(log: Path, update: int) -> int:
         except json.JSONDecodeError:
             dropped += 1
             continue
-        if row.get("update", 0) <= update:
+        if row.get(key, 0) <= update:
             kept.append(line)
         else:
             dropped += 1
@@ -169,18 +182,14 @@ def train(cfg: TrainConfig) -> dict:
     state = dict(update=0, global_step=0, best_heldout=-1.0, evals_since_best=0, history=[], evals=[], wall_s=0.0)
     last = run_dir / "last.pt"
     resumed_rng, sampler_state = None, None
-    if last.exists():
-        ck = load_checkpoint(last)
-        if ck["config"]["task"] != cfg.task:
-            raise ValueError(f"{last} belongs to a run on {ck['config']['task']}, not {cfg.task}")
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
+    ck = resume_checkpoint(last, cfg.task, net, opt)
+    if ck is not None:
         state.update(ck["state"])
         state.setdefault("evals", [])
         resumed_rng, sampler_state = ck.get("rng"), ck.get("sampler")
         if resumed_rng is None:  # a checkpoint from before RNG states were saved
             rng = np.random.default_rng([cfg.seed, state["update"]])
-        dropped = _truncate_log(run_dir / "log.jsonl", state["update"])
+        dropped = truncate_log(run_dir / "log.jsonl", state["update"])
         print(f"resumed from {last}: update {state['update']}, {state['global_step']} env steps"
               + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:

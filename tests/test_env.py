@@ -177,7 +177,11 @@ def test_scripted_drive_reaches_the_target_with_r_a_and_eq2_holds(make_shared_en
     base = env.unwrapped
     rc = base.reward_config
     obs, info = env.reset(seed=0, options={"episode_index": episode_index})
-    follower = PurePursuit(base.current_episodes[0]["shortest_path"])
+    # the oracle's clearance-keeping plan (the stored shortest path hugs corners at the robot's radius)
+    from factorynav.baselines.oracle import ClearancePlanner
+
+    ep0 = base.current_episodes[0]
+    follower = PurePursuit(ClearancePlanner(base.occupancy).plan(tuple(ep0["start"][:2]), tuple(ep0["target"])))
     prev_d = info["distance_to_target"]
     regions = {info["region"]}
     for _ in range(base.task.max_episode_steps):
@@ -230,7 +234,7 @@ def test_unknown_task_id_names_the_accepted_ones():
 
 
 def test_unknown_split_names_the_accepted_ones():
-    with pytest.raises(ValueError, match=r"unknown split 'test'.*accepted: \['train', 'heldout'\]"):
+    with pytest.raises(ValueError, match=r"unknown split 'test'.*accepted: \['train', 'validation', 'heldout'\]"):
         gym.make("FactoryNav-Region1-v0", split="test")
 
 

@@ -35,9 +35,12 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
     for _f, agent, models in RECIPES:
         for r in shipped_regions(models):
             assert f"| {agent} | region {r} |" in recipes, recipes
-    if GLOBAL_MODEL.is_file():
-        assert "| lstm_ppo[checkpoint=global.pt] |" in table, table
+    from factorynav.leaderboard.reproduce import SHIPPED_RESULTS
+
+    if GLOBAL_MODEL.is_file():  # the ablation table stands once the global model ships ...
         assert "| distributed_lstm_ppo ‡ | 4 |" in (out / "tables" / "ablation_equal_budget.md").read_text()
+    if (SHIPPED_RESULTS / "global_lstm_ppo").is_dir():  # ... and its row once its results do
+        assert "| lstm_ppo[checkpoint=global.pt] |" in table, table
     runs = list((out / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and read_offline_run(runs[0])["tables"]
 

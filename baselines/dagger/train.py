@@ -268,8 +268,8 @@ def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
 
 # --- the loop ----------------------------------------------------------------------------------
 def train(cfg: DaggerConfig) -> dict:
-    from factorynav.baselines.lstm_ppo.train import resume_checkpoint, truncate_log
-    from factorynav.tasks.episodes import episodes_for
+    from factorynav.baselines.lstm_ppo.train import _wandb, resume_checkpoint, truncate_log
+    from factorynav.tasks.episodes import DEFAULT_EPISODES_PATH, episodes_for
 
     run_dir = Path(cfg.run_dir)
     (run_dir / "data").mkdir(parents=True, exist_ok=True)
@@ -296,11 +296,11 @@ def train(cfg: DaggerConfig) -> dict:
         if f.exists():
             pool += _load_round(f)
     episodes_path = _training_episodes(cfg, run_dir)
-    n_train = len(episodes_for(cfg.task, "train", episodes_path or _default_episodes()))
+    n_train = len(episodes_for(cfg.task, "train", episodes_path or DEFAULT_EPISODES_PATH))
     n_val = min(cfg.validation_episodes, len(episodes_for(cfg.task, "validation")))
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
     weights = run_dir / "student.pt"
-    wb = _wandb(cfg, run_dir)
+    wb = _wandb(cfg, run_dir, recipe="dagger")
     ctx = mp.get_context("forkserver")
     with ctx.Pool(cfg.workers, initializer=_worker_init, initargs=(dataclasses.asdict(cfg), episodes_path)) as workers, \
             open(run_dir / "log.jsonl", "a") as log:
@@ -433,22 +433,6 @@ def _stopped_by_rule(state: dict, cfg: DaggerConfig, last_validation: float | No
     a better check (never before `min_rounds`)."""
     val = state["best_validation"] if last_validation is None else last_validation
     return (val >= cfg.stop_at or state["rounds_since_best"] >= cfg.patience) and state["round"] >= cfg.min_rounds
-
-
-def _default_episodes():
-    from factorynav.tasks.episodes import DEFAULT_EPISODES_PATH
-
-    return DEFAULT_EPISODES_PATH
-
-
-def _wandb(cfg: DaggerConfig, run_dir: Path):
-    if cfg.wandb_mode == "disabled":
-        return None
-    os.environ.setdefault("WANDB_SILENT", "true")
-    import wandb
-
-    return wandb.init(project="factorynav", mode=cfg.wandb_mode, dir=str(run_dir), job_type="train",
-                      name=f"dagger-{cfg.task}-seed{cfg.seed}", config=dataclasses.asdict(cfg), reinit="create_new")
 
 
 def config_from_dict(d: dict) -> DaggerConfig:

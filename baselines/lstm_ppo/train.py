@@ -401,14 +401,16 @@ def _payload(net, opt, cfg, state, rng=None, sampler=None) -> dict:
     return out
 
 
-def _wandb(cfg: TrainConfig, run_dir: Path):
+def _wandb(cfg, run_dir: Path, recipe: str = "lstm_ppo"):
+    """The training run's wandb run (offline by default), or None with wandb_mode "disabled";
+    shared by the PPO and DAgger trainers."""
     if cfg.wandb_mode == "disabled":
         return None
     os.environ.setdefault("WANDB_SILENT", "true")
     import wandb
 
     return wandb.init(project="factorynav", mode=cfg.wandb_mode, dir=str(run_dir), job_type="train",
-                      name=f"lstm_ppo-{cfg.task}-seed{cfg.seed}", config=dataclasses.asdict(cfg),
+                      name=f"{recipe}-{cfg.task}-seed{cfg.seed}", config=dataclasses.asdict(cfg),
                       reinit="create_new")
 
 

@@ -104,7 +104,11 @@ def cmd_speed(args) -> None:
         raise CliError(f"--steps must be at least 100, got {args.steps}")
     if args.vector_envs < 1:
         raise CliError(f"--vector-envs must be at least 1, got {args.vector_envs}")
-    report = measure(args.task, steps=args.steps, vector_envs=args.vector_envs)
+    from factorynav.tasks.observations import OBS_MODES
+
+    for mode in args.obs_modes:
+        _check_choice(mode, OBS_MODES, "--obs-modes entry")
+    report = measure(args.task, steps=args.steps, vector_envs=args.vector_envs, obs_modes=tuple(args.obs_modes))
     print(report.to_markdown())
 
 
@@ -423,6 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", default="FactoryNav-Region1-v0")
     s.add_argument("--steps", type=int, default=2000)
     s.add_argument("--vector-envs", type=int, default=2)
+    s.add_argument("--obs-modes", nargs="*", default=["rgb+depth", "state"],
+                   help="also time the ManiSkill env in these obs modes (none: skip)")
     s.set_defaults(func=cmd_speed)
 
     s = sub.add_parser("generate-episodes", help="(maintainers) regenerate the episodes file")

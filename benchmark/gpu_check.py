@@ -18,9 +18,10 @@ def run(task_id: str, num_envs: int, steps: int) -> dict:
     import torch
 
     import factorynav.tasks  # noqa: F401  (registers the tasks)
+    from factorynav.tasks.observations import PaperObservationWrapper
 
     t0 = time.perf_counter()
-    env = gym.make(task_id, num_envs=num_envs, sim_backend="physx_cuda")
+    env = PaperObservationWrapper(gym.make(task_id, num_envs=num_envs, sim_backend="physx_cuda"))
     base = env.unwrapped
     obs, info = env.reset(seed=0)
     build_s = time.perf_counter() - t0

@@ -2,13 +2,14 @@
 
 The ceiling is the very same SAPIEN scene the env built (same meshes, camera, physics rate),
 stepped and rendered with no ManiSkill or FactoryNav code in the loop: what is left between the
-two is per-step Python overhead.
+two is per-step Python overhead. The ManiSkill env is also timed in each observation mode asked for
+(e.g. the render-free `state` mode against `rgb+depth`), in interleaved blocks of the same run.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,6 +22,7 @@ class SpeedReport:
     one_env_steps_per_s: float
     vector_envs: int
     vector_steps_per_s: float | None
+    obs_mode_steps_per_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def one_env_vs_raw(self) -> float:
@@ -36,6 +38,9 @@ class SpeedReport:
         if self.vector_steps_per_s is not None:
             rows.append((f"FactoryNav, {self.vector_envs} envs (InlineVectorEnv), total", self.vector_steps_per_s,
                          f"{self.vector_vs_one:.2f}x one env"))
+        first = next(iter(self.obs_mode_steps_per_s.values()), None)
+        for mode, rate in self.obs_mode_steps_per_s.items():
+            rows.append((f"ManiSkill env (gym.make), 1 env, obs_mode={mode!r}", rate, f"{rate / first:.2f}x first mode"))
         out = [f"| {self.task_id}, {self.steps} steps | steps/s | ratio |", "|---|---:|---:|"]
         out += [f"| {a} | {b:.0f} | {c} |" for a, b, c in rows]
         return "\n".join(out)
@@ -93,6 +98,30 @@ def env_rate(env, steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - t0)
 
 
+def maniskill_rates(task_id: str, obs_modes: tuple[str, ...], steps: int, repeats: int, seed: int = 0) -> dict[str, float]:
+    """The ManiSkill env itself in each obs mode, blocks interleaved so machine noise hits all modes."""
+    import gymnasium as gym
+    import torch
+
+    envs = {m: gym.make(task_id, obs_mode=m, num_envs=1, sim_backend="physx_cpu", render_backend="cpu") for m in obs_modes}
+    rates = {m: [] for m in obs_modes}
+    try:
+        for rep in range(repeats):
+            for mode, env in envs.items():
+                rng = np.random.default_rng(seed + rep)
+                env.reset(seed=seed + rep)
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    _, _, term, trunc, _ = env.step(torch.from_numpy(_policy(rng, 1)))
+                    if bool((term | trunc).any()):
+                        env.reset()
+                rates[mode].append(steps / (time.perf_counter() - t0))
+    finally:
+        for env in envs.values():
+            env.close()
+    return {m: float(np.mean(r)) for m, r in rates.items()}
+
+
 def vector_rate(task_id: str, num_envs: int, steps: int, seed: int = 0) -> float:
     from factorynav.tasks import make_vec_env
 
@@ -111,7 +140,7 @@ def vector_rate(task_id: str, num_envs: int, steps: int, seed: int = 0) -> float
 
 
 def measure(task_id: str = "FactoryNav-Region1-v0", steps: int = 1200, vector_envs: int = 2,
-            repeats: int = 4) -> SpeedReport:
+            repeats: int = 4, obs_modes: tuple[str, ...] = ("rgb+depth", "state")) -> SpeedReport:
     """Interleave raw-SAPIEN and env blocks (`repeats` of each) so that machine noise hits both."""
     from factorynav.tasks import make_env
 
@@ -126,4 +155,5 @@ def measure(task_id: str = "FactoryNav-Region1-v0", steps: int = 1200, vector_en
         env.close()
     raw, one = float(np.mean(raws)), float(np.mean(ones))
     vec = vector_rate(task_id, vector_envs, steps // vector_envs) if vector_envs > 1 else None
-    return SpeedReport(task_id, block * repeats, raw, one, vector_envs, vec)
+    modes = maniskill_rates(task_id, tuple(obs_modes), block, repeats) if obs_modes else {}
+    return SpeedReport(task_id, block * repeats, raw, one, vector_envs, vec, modes)

@@ -1,7 +1,8 @@
 """Making tasks: a plain gymnasium env (numpy, unbatched) or a vector of them.
 
 `gym.make(task_id, ...)` gives the ManiSkill env itself (batched torch tensors, GPU-ready);
-`make_env` wraps it for the standard gymnasium API, which is what agents and the evaluator use.
+`make_env` wraps it for the standard gymnasium API with the paper's flat observation, which is what
+agents and the evaluator use.
 """
 
 from __future__ import annotations
@@ -14,11 +15,13 @@ from gymnasium.envs.registration import EnvSpec
 import numpy as np
 import torch
 
+from factorynav.tasks.observations import PaperObservationWrapper, paper_observation
 from factorynav.tasks.registration import TASKS
 
 
 class GymnasiumEnv(gym.Wrapper):
-    """The standard gymnasium API over a one-env FactoryNav env: numpy arrays, unbatched.
+    """The standard gymnasium API over a one-env FactoryNav env: the paper's flat observation in numpy
+    arrays, unbatched.
 
     Like ManiSkill's CPUGymWrapper plus the time limit, in one thin layer over the base env: it
     converts only FactoryNav's known keys, which keeps per-step overhead small next to rendering.
@@ -33,7 +36,7 @@ class GymnasiumEnv(gym.Wrapper):
             raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
         self.max_episode_steps = max_episode_steps
         self._make_kwargs = dict(make_kwargs or {})
-        self.observation_space = base.single_observation_space
+        self.observation_space = base.paper_observation_space
         self.action_space = base.single_action_space
         self._steps = None  # None until the first reset
 
@@ -48,7 +51,10 @@ class GymnasiumEnv(gym.Wrapper):
 
     @staticmethod
     def _obs(obs: dict) -> dict:
-        return {k: v[0].numpy() for k, v in obs.items()}
+        as_numpy = lambda part: {k: v.numpy() for k, v in part.items()}  # noqa: E731  (zero-copy views)
+        views = {"agent": as_numpy(obs["agent"]), "extra": as_numpy(obs["extra"]),
+                 "sensor_data": {name: as_numpy(cam) for name, cam in obs["sensor_data"].items()}}
+        return {k: v[0] for k, v in paper_observation(views).items()}
 
     @staticmethod
     def _info(info: dict) -> dict:
@@ -111,6 +117,10 @@ def make_env(task_id: str, split: str = "train", max_episode_steps: int | None =
         if reserved in kwargs:
             raise ValueError(f"make_env makes one CPU env; {reserved!r} is not accepted here "
                              "(use make_vec_env, or gym.make for the batched ManiSkill env)")
+    if kwargs.get("obs_mode", "rgb+depth") != "rgb+depth":
+        raise ValueError(f"make_env gives the paper's observation, so obs_mode {kwargs['obs_mode']!r} is not accepted "
+                         "here; gym.make(task_id, obs_mode=...) gives ManiSkill's obs modes")
+    kwargs.pop("obs_mode", None)
     # without CUDA say "cpu" up front: ManiSkill would try CUDA and warn about the fallback
     kwargs.setdefault("render_backend", "gpu" if torch.cuda.is_available() else "cpu")
     env = gym.make(task_id, split=split, num_envs=1, sim_backend="physx_cpu", **kwargs)
@@ -125,6 +135,7 @@ def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend:
     CPU: an `InlineVectorEnv` of `make_env`s, env 0 in this process and the others in worker
     processes (call it under `if __name__ == "__main__":`).
     GPU (`sim_backend="physx_cuda"`): ManiSkill's vector env over one batched scene.
+    Both give the paper's flat observation.
     """
     check_task_id(task_id)
     if num_envs < 1:
@@ -133,7 +144,7 @@ def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend:
         from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
 
         env = gym.make(task_id, split=split, num_envs=num_envs, sim_backend="physx_cuda", **kwargs)
-        return ManiSkillVectorEnv(env, auto_reset=True, ignore_terminations=False)
+        return ManiSkillVectorEnv(PaperObservationWrapper(env), auto_reset=True, ignore_terminations=False)
     if sim_backend not in ("physx_cpu", "cpu"):
         raise ValueError(f"unknown sim_backend {sim_backend!r}; accepted: 'physx_cpu', 'physx_cuda'")
     from factorynav.tasks.vector import InlineVectorEnv

@@ -5,14 +5,9 @@ ManiSkill3-style: the env's life is in `_load_scene`, `_initialize_episode`, `ev
 `sim_backend="physx_cuda"` runs the same code. On the CPU backend, `num_envs` is 1 and parallelism
 comes from gymnasium vector envs (`factorynav.tasks.make_vec_env`).
 
-Observation (a dict; shapes per env):
-    rgb            (48, 64, 3) uint8      first-person colour image
-    depth          (24, 32, 1) float32    first-person depth in metres, 0.05..DEPTH_RANGE_M
-                                          (no hit within range reads DEPTH_RANGE_M)
-    target         (2,) float32           target in polar coordinates in the robot frame:
-                                          (distance m, bearing rad in [-pi, pi], counter-clockwise)
-    prev_velocity  (2,) float32           V(t-1): the (linear, angular) velocity last applied
-    prev_reward    (1,) float32           R(t-1): the reward last received (0 after reset)
+Observation: ManiSkill's structure in every ManiSkill obs mode (the camera under `sensor_data`, the
+paper's vector inputs under `agent` / `extra`), and the paper's flat observation through the one
+adapter in `factorynav.tasks.observations`, which `make_env` and every agent use.
 Action: (linear m/s in [0, 1], angular rad/s in [-1.5, 1.5]); out-of-range values are clipped,
 wrong shapes and non-finite values are errors.
 Reward: eq. (2) of the paper, see `RewardConfig`.
@@ -36,14 +31,14 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from factorynav.tasks import episodes as episode_data
+from factorynav.tasks import observations as obs_lib
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks import robot as robot_lib
+from factorynav.tasks.lidar import DEFAULT_BEAMS, DEFAULT_RANGE_M, GridLidar
+from factorynav.tasks.observations import DEPTH_RANGE_M, DEPTH_SHAPE, RGB_SHAPE, target_polar
 from factorynav.tasks.occupancy import occupancy_for
 from factorynav.tasks.scene_builder import build_factory
 
-RGB_SHAPE = (48, 64, 3)
-DEPTH_SHAPE = (24, 32, 1)
-DEPTH_RANGE_M = 10.0
 CAMERA_FOVY = 1.0  # rad (57 deg vertical, 72 deg horizontal)
 CONTROL_FREQ = 10
 SIM_FREQ = 50
@@ -115,10 +110,11 @@ class TaskSpec:
 class FactoryNavEnv(BaseEnv):
     # Only what renders off-screen: ManiSkill's "human" opens a viewer window, which a headless
     # benchmark machine cannot (and gymnasium's checker would try every listed mode).
-    metadata = {"render_modes": ("rgb_array",), "render_fps": CONTROL_FREQ}
+    # "sensors" / "all" are ManiSkill's: the camera's pictures / those beside the chase camera.
+    metadata = {"render_modes": ("rgb_array", "sensors", "all"), "render_fps": CONTROL_FREQ}
     SUPPORTED_ROBOTS = [robot_lib.DiffDriveBase.uid]
-    SUPPORTED_OBS_MODES = ("rgb+depth",)
-    SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
+    SUPPORTED_OBS_MODES = obs_lib.OBS_MODES
+    SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
     task: TaskSpec  # set by each registration (see factorynav.tasks.registration)
     agent: robot_lib.DiffDriveBase
 
@@ -129,9 +125,14 @@ class FactoryNavEnv(BaseEnv):
             raise ValueError(f"unknown split {split!r} for {self.task.task_id}; accepted: {list(episode_data.SPLITS)}")
         obs_mode = kwargs.get("obs_mode") or "rgb+depth"
         if obs_mode not in self.SUPPORTED_OBS_MODES:
-            raise ValueError(f"unsupported obs_mode {obs_mode!r}; accepted: {list(self.SUPPORTED_OBS_MODES)}")
+            raise ValueError(f"unsupported obs_mode {obs_mode!r}; accepted: {list(self.SUPPORTED_OBS_MODES)} "
+                             "(pointclouds and segmentation are not offered)")
         if "reward_mode" in kwargs and kwargs["reward_mode"] not in (None, *self.SUPPORTED_REWARD_MODES):
             raise ValueError(f"unsupported reward_mode {kwargs['reward_mode']!r}; accepted: {list(self.SUPPORTED_REWARD_MODES)}")
+        if kwargs.get("control_mode") not in (None, robot_lib.CONTROL_MODE):
+            raise ValueError(f"unsupported control_mode {kwargs['control_mode']!r}; accepted: None or "
+                             f"{robot_lib.CONTROL_MODE!r} (the base takes (linear m/s, angular rad/s); it has no joint "
+                             "position control)")
         if robot_uids != robot_lib.DiffDriveBase.uid:
             raise ValueError(f"unsupported robot {robot_uids!r}; accepted: {self.SUPPORTED_ROBOTS}")
         if kwargs.get("render_mode") not in (None, *self.metadata["render_modes"]):
@@ -184,6 +185,9 @@ class FactoryNavEnv(BaseEnv):
                                material=sapien.render.RenderMaterial(base_color=TARGET_COLORS[self.split]))
         builder.initial_pose = sapien.Pose([0, 0, h])
         self.target_cube = builder.build_kinematic(name="target_cube")  # visual only: no collision
+        self._renders = self._obs_mode in obs_lib.VISUAL_MODES
+        if self._obs_mode in obs_lib.STATE_MODES:
+            self.lidar = GridLidar(self.occupancy, DEFAULT_BEAMS, DEFAULT_RANGE_M, device=self.device)
         self._ep_start = torch.tensor([e["start"] for e in self.episodes], dtype=torch.float32, device=self.device)
         self._ep_target = torch.tensor([e["target"] for e in self.episodes], dtype=torch.float32, device=self.device)
         self._ep_geodesic = torch.tensor([e["geodesic_distance"] for e in self.episodes], dtype=torch.float32, device=self.device)
@@ -298,7 +302,8 @@ class FactoryNavEnv(BaseEnv):
         self._step_action(action)
         self._elapsed_steps += 1
         # Start rendering now: the renderer's threads draw while evaluate/reward run in Python.
-        self._submit_render()
+        if self._renders:
+            self._submit_render()
         info = self.get_info()
         reward = self.get_reward(obs=None, action=action, info=info)
         # V(t-1) and R(t-1) follow the step in every reward mode ("none" included), not the reward code
@@ -412,22 +417,52 @@ class FactoryNavEnv(BaseEnv):
                                                  self.arrived.numpy()))
         return reward
 
+    def compute_normalized_dense_reward(self, obs, action: torch.Tensor, info: dict) -> torch.Tensor:
+        return self.compute_dense_reward(obs, action, info) * self._reward_scale
+
     def compute_sparse_reward(self, obs, action, info):
         return super().compute_sparse_reward(obs, action, info).float()
 
     # --- observations ---------------------------------------------------------------------------
     def get_obs(self, info: dict | None = None, unflattened: bool = False):
-        color, position = self._render_first_person()
+        """ManiSkill's observation structure for this env's obs mode (see factorynav.tasks.observations)."""
+        mode = self._obs_mode
+        if mode == "none":
+            return {}
         if self.gpu_sim_enabled:
-            obs = observation_from(torch, color, position, self.robot_pose, self.target_xy,
-                                   self.prev_velocity, self.last_reward)
-            return obs
-        # CPU, one env: the same arithmetic in numpy on zero-copy views, which costs a fraction of
-        # torch's per-op dispatch on arrays this small.
-        qpos = self.agent.robot._objs[0].qpos[None, :3]
-        obs = observation_from(np, color.numpy(), position.numpy(), qpos, self.target_xy.numpy(),
-                               self.prev_velocity.numpy(), self.last_reward.numpy())
-        return {k: torch.from_numpy(v) for k, v in obs.items()}
+            xp, pose, target_xy = torch, self.robot_pose, self.target_xy
+        else:  # CPU, one env: numpy on zero-copy views costs a fraction of torch's per-op dispatch here
+            xp, pose, target_xy = np, self.agent.robot._objs[0].qpos[None, :3], self.target_xy.numpy()
+        tensor = (lambda v: v) if self.gpu_sim_enabled else torch.from_numpy
+        agent = {"prev_velocity": self.prev_velocity}
+        extra = {"target": tensor(target_polar(xp, pose, target_xy)), "prev_reward": self.last_reward[:, None]}
+        if mode in obs_lib.STATE_MODES:
+            extra["lidar"] = self.lidar.scan(torch.as_tensor(pose))
+            if mode == "state" and not unflattened:
+                return torch.cat([agent["prev_velocity"], extra["target"], extra["prev_reward"], extra["lidar"]], 1)
+            return {"agent": agent, "extra": extra}
+        color, position = self._render_first_person()
+        if mode == "sensor_data":
+            textures = {"Color": color, "PositionSegmentation": position}
+        else:
+            wanted = obs_lib.VISUAL_MODES[mode]
+            textures = {}
+            if "rgb" in wanted:
+                textures["rgb"] = color[..., :3]
+            if "depth" in wanted:
+                textures["depth"] = obs_lib.depth_millimetres(position)
+        return {"agent": agent, "extra": extra,
+                "sensor_param": {obs_lib.CAMERA_NAME: self._camera_params()},
+                "sensor_data": {obs_lib.CAMERA_NAME: textures}}
+
+    def _camera_params(self) -> dict:
+        cam = self._sensors[obs_lib.CAMERA_NAME]
+        if self.gpu_sim_enabled:
+            return cam.get_params()
+        rc = cam.camera._render_cameras[0]  # CPU: straight from the one SAPIEN camera
+        return {"extrinsic_cv": torch.from_numpy(rc.get_extrinsic_matrix())[None],
+                "cam2world_gl": torch.from_numpy(rc.get_model_matrix())[None],
+                "intrinsic_cv": torch.from_numpy(rc.get_intrinsic_matrix())[None]}
 
     _render_submitted = False
 
@@ -463,21 +498,42 @@ class FactoryNavEnv(BaseEnv):
         progress = 2.0 * vmax / CONTROL_FREQ  # generous: contact pushes can add to a step's motion
         shaped = [rc.c_r * s * progress + rc.c_l * v + rc.c_a * w**2 + rc.c_t
                   for s in (-1, 1) for v in (0.0, vmax) for w in (0.0, wmax)]
-        values = shaped + [rc.r_c, rc.r_a, 0.0, -1.0, 1.0]  # 0 after reset; +-1 in sparse mode
+        mode = self._reward_mode
+        if mode == "sparse":
+            values = [-1.0, 0.0, 1.0]
+        elif mode == "none":
+            values = [0.0]
+        else:  # 0 after a reset
+            values = [v * self._reward_scale for v in shaped + [rc.r_c, rc.r_a]] + [0.0]
         return float(min(values)), float(max(values))
 
+    @property
+    def _reward_scale(self) -> float:
+        """normalized_dense divides eq. (2) by its largest terminal magnitude: arrival is +1, collision -1."""
+        if self._reward_mode != "normalized_dense":
+            return 1.0
+        return 1.0 / max(abs(self.reward_config.r_a), abs(self.reward_config.r_c), 1e-9)
+
+    @property
+    def paper_observation_space(self) -> gym.spaces.Dict:
+        """The paper's flat observation (what `make_env` gives), unbatched."""
+        return obs_lib.paper_observation_space(math.dist(fp.WORLD_BOUNDS[:2], fp.WORLD_BOUNDS[2:]),
+                                               robot_lib.ACTION_LOW, robot_lib.ACTION_HIGH, self._prev_reward_bounds())
+
+    _space_from_wrapper = False
+
+    def update_obs_space(self, obs):
+        # a ManiSkill observation wrapper changed the structure: derive the space from its sample,
+        # as ManiSkill does, instead of the bounds below (which describe the structure before it)
+        self._space_from_wrapper = True
+        super().update_obs_space(obs)
+
     @cached_property
-    def single_observation_space(self) -> gym.spaces.Dict:
-        lo, hi = self._prev_reward_bounds()
-        max_dist = math.dist(fp.WORLD_BOUNDS[:2], fp.WORLD_BOUNDS[2:])
-        return gym.spaces.Dict({
-            "rgb": gym.spaces.Box(0, 255, RGB_SHAPE, np.uint8),
-            "depth": gym.spaces.Box(0.05, DEPTH_RANGE_M, DEPTH_SHAPE, np.float32),
-            "target": gym.spaces.Box(np.array([0.0, -math.pi], np.float32),
-                                     np.array([max_dist, math.pi], np.float32), dtype=np.float32),
-            "prev_velocity": gym.spaces.Box(robot_lib.ACTION_LOW, robot_lib.ACTION_HIGH, dtype=np.float32),
-            "prev_reward": gym.spaces.Box(lo, hi, (1,), np.float32),
-        })
+    def single_observation_space(self) -> gym.spaces.Space:
+        if self._space_from_wrapper:
+            return super().single_observation_space
+        return obs_lib.maniskill_observation_space(self._obs_mode, self.paper_observation_space, DEFAULT_BEAMS,
+                                                   DEFAULT_RANGE_M, camera_far_mm=int(2000 * DEPTH_RANGE_M))
 
     # --- metadata for tools ------------------------------------------------------------------------
     @property
@@ -500,26 +556,6 @@ def eq2_reward(xp, rc: RewardConfig, prev_distance, distance, action, collided, 
     """Eq. (2) of the paper, batched (collision first, then arrival, then the shaped reward)."""
     shaped = (rc.c_r * (prev_distance - distance) + rc.c_l * action[:, 0] + rc.c_a * action[:, 1] ** 2 + rc.c_t)
     return xp.where(collided, rc.r_c, xp.where(arrived, rc.r_a, shaped))
-
-
-def observation_from(xp, color, position, pose, target_xy, prev_velocity, last_reward) -> dict:
-    """The observation dict from the camera's pictures and the robot state, batched.
-
-    `xp` is `numpy` or `torch`: only functions both share are used, so the CPU and GPU paths run
-    one definition. color: (N, 48, 64, 4) uint8; position: (N, 48, 64, 4) int16 camera-frame
-    millimetres (z points backwards, 0 = no hit); pose: (N, 3) x, y, yaw.
-    """
-    rgb = color[..., :3]
-    depth = xp.asarray(position[..., 2:3], dtype=xp.float32) * (-1e-3)
-    depth = xp.clip(xp.where(depth <= 0, DEPTH_RANGE_M, depth), 0.05, DEPTH_RANGE_M)
-    # 48x64 -> 24x32 keeping the nearest obstacle of each 2x2 block (strided views: cheap in both)
-    depth = xp.minimum(xp.minimum(depth[:, 0::2, 0::2], depth[:, 1::2, 0::2]),
-                       xp.minimum(depth[:, 0::2, 1::2], depth[:, 1::2, 1::2]))
-    dx, dy = target_xy[:, 0] - pose[:, 0], target_xy[:, 1] - pose[:, 1]
-    bearing = xp.remainder(xp.arctan2(dy, dx) - pose[:, 2] + math.pi, 2 * math.pi) - math.pi
-    target = xp.stack([xp.hypot(dx, dy), bearing], 1)
-    return dict(rgb=rgb, depth=depth, target=target, prev_velocity=prev_velocity,
-                prev_reward=last_reward[:, None])
 
 
 def _pitch_quat(pitch: float) -> list[float]:

@@ -22,6 +22,7 @@ ANGULAR_VELOCITY_RANGE = (-1.5, 1.5)  # rad/s
 ACTION_LOW = np.array([LINEAR_VELOCITY_RANGE[0], ANGULAR_VELOCITY_RANGE[0]], dtype=np.float32)
 ACTION_HIGH = np.array([LINEAR_VELOCITY_RANGE[1], ANGULAR_VELOCITY_RANGE[1]], dtype=np.float32)
 
+CONTROL_MODE = "base_velocity"  # the one controller
 CAMERA_LINK = "camera_link"
 BASE_LINK = "base_link"
 URDF_PATH = Path(__file__).parent / "data" / "robot" / "diff_drive.urdf"
@@ -72,7 +73,7 @@ class DiffDriveBase(BaseAgent):
             force_limit=500,
             normalize_action=False,  # actions are velocities in SI units
         )
-        return dict(base_velocity=drive)
+        return {CONTROL_MODE: drive}
 
     def _after_init(self):
         self.base_link = self.robot.links_map[BASE_LINK]

@@ -26,7 +26,7 @@ def test_check_env_passes_with_its_defaults(make_shared_env, task_id):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # advice about wrappers/asymmetric boxes, not failures
         check_env(env)
-    assert env.metadata["render_modes"] == ("rgb_array",) and env.metadata["render_fps"] == 10
+    assert env.metadata["render_modes"] == ("rgb_array", "sensors", "all") and env.metadata["render_fps"] == 10
     assert gym.envs.registration.EnvSpec.from_json(env.spec.to_json()).entry_point == "factorynav.tasks.make:make_env"
 
 

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from factorynav.tasks.nav_env import DEPTH_RANGE_M, observation_from
+from factorynav.tasks.observations import DEPTH_RANGE_M, depth_millimetres, paper_observation, target_polar
 
 
 def test_numpy_and_torch_observations_agree():
+    """The one adapter (ManiSkill structure -> the paper's observation) gives the same on numpy and torch."""
     rng = np.random.default_rng(0)
     color = rng.integers(0, 255, (2, 48, 64, 4), dtype=np.uint8)
     position = rng.integers(-30000, 1, (2, 48, 64, 4)).astype(np.int16)
@@ -17,9 +18,17 @@ def test_numpy_and_torch_observations_agree():
     pose = np.array([[1.0, 2.0, 0.5], [-3.0, 4.0, -2.9]], np.float32)
     target = np.array([[4.0, -3.0], [-3.0, 3.0]], np.float32)
     pv = np.array([[0.3, 0.1], [0.0, -1.0]], np.float32)
-    lr = np.array([0.2, -10.0], np.float32)
-    a = observation_from(np, color, position, pose, target, pv, lr)
-    b = observation_from(torch, *[torch.from_numpy(x) for x in (color, position, pose, target, pv, lr)])
+    lr = np.array([[0.2], [-10.0]], np.float32)
+
+    def structured(xp_arrays):
+        c, p, q, t, v, r = xp_arrays
+        polar = target_polar(torch if isinstance(c, torch.Tensor) else np, q, t)
+        return {"agent": {"prev_velocity": v}, "extra": {"target": polar, "prev_reward": r},
+                "sensor_data": {"first_person": {"rgb": c[..., :3], "depth": depth_millimetres(p)}}}
+
+    arrays = (color, position, pose, target, pv, lr)
+    a = paper_observation(structured(arrays))
+    b = paper_observation(structured([torch.from_numpy(x) for x in arrays]))
     for k in a:
         np.testing.assert_allclose(a[k].astype(np.float64), b[k].numpy().astype(np.float64), atol=1e-5)
         assert a[k].dtype == b[k].numpy().dtype
@@ -28,6 +37,8 @@ def test_numpy_and_torch_observations_agree():
     np.testing.assert_allclose(a["depth"], d.reshape(2, 24, 2, 32, 2, 1).min((2, 4)), rtol=1e-6)
     assert a["depth"][0, 0, 0, 0] == DEPTH_RANGE_M
     np.testing.assert_allclose(a["target"][1], [1.0, -np.pi / 2 + 2.9], atol=1e-5)  # dx=0, dy=-1
+    with pytest.raises(ValueError, match="obs_mode='rgb\\+depth'"):
+        paper_observation({"rgb": color})
 
 
 def test_vector_env_steps_and_autoresets_like_gymnasium():

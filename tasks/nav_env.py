@@ -437,7 +437,7 @@ class FactoryNavEnv(BaseEnv):
         agent = {"prev_velocity": self.prev_velocity}
         extra = {"target": tensor(target_polar(xp, pose, target_xy)), "prev_reward": self.last_reward[:, None]}
         if mode in obs_lib.STATE_MODES:
-            extra["lidar"] = self.lidar.scan(torch.as_tensor(pose))
+            extra["lidar"] = tensor(self.lidar.scan(pose))
             if mode == "state" and not unflattened:
                 return torch.cat([agent["prev_velocity"], extra["target"], extra["prev_reward"], extra["lidar"]], 1)
             return {"agent": agent, "extra": extra}

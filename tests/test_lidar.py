@@ -41,3 +41,9 @@ def test_scan_agrees_with_the_occupancy_grid(occupancy, episodes_payload):
                 assert not occupancy.blocked[occupancy.grid.cell_of(x + c * (d - lidar.step), y + s * (d - lidar.step))]
                 assert occupancy.blocked[occupancy.grid.cell_of(x + c * d, y + s * d)]
         assert min(row) >= 0.6  # starts keep 0.9 m clearance
+
+
+def test_numpy_and_torch_scans_agree(occupancy):
+    lidar = GridLidar(occupancy)
+    poses = np.array([[5.0, 5.0, 0.3], [20.0, 12.0, -2.0], [-3.0, 7.5, 3.1]], np.float32)
+    np.testing.assert_allclose(lidar.scan(poses), lidar.scan(torch.from_numpy(poses)).numpy(), atol=1e-6)

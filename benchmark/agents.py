@@ -33,8 +33,7 @@ from typing import Any, Callable, ClassVar
 
 import numpy as np
 
-ENTRY_POINT_GROUP = "factorynav.agents"
-BUILTIN_AGENT_MODULES = ("factorynav.baselines",)  # importing it registers the baselines
+ENTRY_POINT_GROUP = "factorynav.agents"  # FactoryNav's own agents are entry points of this group too
 
 
 class AgentError(ValueError):
@@ -126,23 +125,19 @@ def register_agent(name: str | None = None, *, override: bool = False):
     return deco
 
 
-def _load_builtins() -> None:
-    for mod in BUILTIN_AGENT_MODULES:
-        importlib.import_module(mod)
-
-
 def _entry_points() -> dict[str, metadata.EntryPoint]:
     return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
 def list_agents() -> list[AgentEntry]:
-    """Every agent reachable by name: built-ins, decorated classes, and entry-point plug-ins."""
-    _load_builtins()
+    """Every agent reachable by name: entry points (the built-ins among them) and decorated classes."""
     out = dict(_REGISTRY)
     for name, ep in _entry_points().items():
         if name not in out:
             dist = getattr(ep, "dist", None)
-            out[name] = AgentEntry(name, ep.load, f"entry point {dist.name if dist else ep.value}")
+            source = "builtin" if dist is not None and dist.name == "factorynav" else \
+                f"entry point {dist.name if dist else ep.value}"
+            out[name] = AgentEntry(name, ep.load, source)
     return sorted(out.values(), key=lambda e: e.name)
 
 
@@ -161,7 +156,6 @@ def resolve_agent(spec: str) -> Callable[..., Agent]:
             raise AgentError(f"module {module_name!r} has no attribute {attr!r} (agent {spec!r})")
         _check_agent_class(cls, spec)
         return cls
-    _load_builtins()
     if spec in _REGISTRY:
         return _REGISTRY[spec].factory
     eps = _entry_points()

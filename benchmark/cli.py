@@ -198,13 +198,21 @@ def _time_limit(value: float | None) -> float | None:
 def _eval_config(args, task: str, split: str, out: str | None):
     from factorynav.benchmark.evaluate import EvalConfig
 
+    from functools import partial
+
+    from factorynav.leaderboard.video import EpisodeVideo
+    from factorynav.leaderboard.wandb_log import log_evaluation
+
+    reporters = ()
+    if args.wandb_mode != "disabled":
+        reporters = (partial(log_evaluation, project=args.wandb_project, entity=args.wandb_entity,
+                             mode=args.wandb_mode, directory=args.wandb_dir),)
     return EvalConfig(agent=args.agent, task=task, split=split, episodes=args.episodes, seed=args.seed,
                       episode_time_limit_s=_time_limit(args.episode_time_limit),
                       workers=args.workers, ray_address=args.ray_address, out=out, agent_kwargs=_parse_kwargs(args.agent_kwargs),
                       video_episodes=_parse_int_list(getattr(args, "video", None), "--video"),
-                      video_dir=getattr(args, "video_dir", None), progress=not args.no_progress,
-                      wandb=args.wandb_mode != "disabled", wandb_project=args.wandb_project,
-                      wandb_entity=args.wandb_entity, wandb_mode=args.wandb_mode, wandb_dir=args.wandb_dir)
+                      video_dir=getattr(args, "video_dir", None), video_recorder=EpisodeVideo, reporters=reporters,
+                      progress=not args.no_progress)
 
 
 def cmd_evaluate(args) -> None:
@@ -253,7 +261,7 @@ def cmd_benchmark(args) -> None:
 
 
 def cmd_validate(args) -> None:
-    from factorynav.leaderboard.results import ResultsError, validate_file
+    from factorynav.benchmark.results import ResultsError, validate_file
 
     bad = 0
     for path in args.files:

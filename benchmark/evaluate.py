@@ -5,7 +5,7 @@
 * Episode i is reset with `seed + i` and `options={"episode_index": i}` and the agent with the same
   seed, so a given seed gives the same per-episode results whatever the worker count.
 * Results are appended as they come, one JSON line per episode, after a header line that names the
-  run (see `factorynav.leaderboard.results`). A run killed at any point resumes where it stopped:
+  run (see `factorynav.benchmark.results`). A run killed at any point resumes where it stopped:
   finished episodes are kept, a half-written last line is dropped, nothing is evaluated twice.
 * An agent that raises, or returns a malformed action, fails that episode with the error recorded;
   the run goes on and the summary counts it.
@@ -29,12 +29,13 @@ import traceback
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from factorynav.benchmark import metrics
 from factorynav.benchmark.agents import Agent, Localization, PrivilegedState, build_agent
-from factorynav.leaderboard import results as results_io
+from factorynav.benchmark import results as results_io
 
 
 DEFAULT_RESULTS_DIR = "outputs/results"  # writers default to outputs/; the shipped results are data in leaderboard/results
@@ -53,12 +54,13 @@ class EvalConfig:
     agent_kwargs: dict = field(default_factory=dict)
     video_episodes: list[int] = field(default_factory=list)
     video_dir: str | None = None
+    # The evaluator imports no recorder or logger: a caller passes them in (the CLI passes
+    # factorynav.leaderboard's video writer and wandb logger). `video_recorder(out_dir, base_env)`
+    # makes a recorder for each of `video_episodes` (it must pickle: workers build their own);
+    # each of `reporters(header, records, summary)` runs once the results file is complete.
+    video_recorder: Callable | None = None
+    reporters: tuple[Callable, ...] = ()
     progress: bool = True
-    wandb: bool = False
-    wandb_project: str = "factorynav"
-    wandb_entity: str | None = None
-    wandb_mode: str = "offline"
-    wandb_dir: str | None = None
     episode_time_limit_s: float | None = 600.0  # wall clock per episode; None: no limit
 
     def results_path(self) -> Path:
@@ -241,9 +243,7 @@ def _worker_run(index: int) -> dict:
     cfg = _W["cfg"]
     recorder = None
     if index in cfg.video_episodes:
-        from factorynav.leaderboard.video import EpisodeVideo
-
-        recorder = EpisodeVideo(Path(cfg.video_dir or cfg.results_path().with_suffix("")), _W["env"].unwrapped)
+        recorder = cfg.video_recorder(Path(cfg.video_dir or cfg.results_path().with_suffix("")), _W["env"].unwrapped)
     return run_episode(_W["env"], _W["agent"], index, cfg.seed, recorder,
                        time_limit_s=getattr(cfg, "episode_time_limit_s", None))
 
@@ -433,6 +433,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     bad_video = [i for i in cfg.video_episodes if not 0 <= i < n]
     if bad_video:
         raise ValueError(f"video episodes {bad_video} are outside the evaluated episodes 0..{n - 1}")
+    if cfg.video_episodes and cfg.video_recorder is None:
+        raise ValueError("video_episodes needs a video_recorder, e.g. factorynav.leaderboard.video.EpisodeVideo")
     probe = build_agent(cfg.agent, **cfg.agent_kwargs)  # fail fast, before any worker starts
     probe.bind_task(cfg.task)
     header = results_io.make_header(agent_name=probe.name, agent_spec=cfg.agent, agent_version=str(probe.version),
@@ -475,11 +477,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     run = results_io.read_run(path)
     records = [r for r in run.records if r["episode_index"] < n]
     summary = metrics.summarize(records)
-    if cfg.wandb:
-        from factorynav.leaderboard.wandb_log import log_evaluation
-
-        log_evaluation(run.header, records, summary, project=cfg.wandb_project, entity=cfg.wandb_entity,
-                       mode=cfg.wandb_mode, directory=cfg.wandb_dir)
+    for report in cfg.reporters:
+        report(run.header, records, summary)
     return summary
 
 

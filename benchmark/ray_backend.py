@@ -1,4 +1,4 @@
-"""Scale-out on Ray: evaluation shards and training jobs, the same work the local processes do.
+"""Scale-out on Ray: evaluation shards and (given by the trainers) jobs, the same work the local processes do.
 
 `address` is what `ray.init` accepts: "local" starts a Ray instance on this machine, "auto" joins
 the cluster this machine belongs to, "ray://host:10001" a remote one. Results and run folders are
@@ -67,16 +67,10 @@ def evaluate_episodes(cfg, indices, address: str):
         yield from pool.map_unordered(lambda a, i: a.run.remote(i), list(indices))
 
 
-def _train_job(cfg_dict: dict) -> dict:
-    from factorynav.baselines.lstm_ppo.train import config_from_dict, train
-
-    state = train(config_from_dict(cfg_dict))
-    return {k: state[k] for k in ("update", "global_step", "best_heldout", "wall_s")}
-
-
-def train_jobs(configs: list[dict], address: str) -> list[dict]:
-    """Run training configs (TrainConfig as dicts) as Ray tasks; each reserves one CPU per env."""
+def run_jobs(job, configs: list[dict], address: str, cpus=lambda cfg: 1) -> list:
+    """`job(config)` for each config as a Ray task (`cpus(config)` CPUs each), results in order.
+    The training code passes its own job here, so this layer names no trainer."""
     with session(address) as ray:
-        job = ray.remote(_train_job)
-        refs = [job.options(num_cpus=c.get("num_envs", 2)).remote(c) for c in configs]
+        remote = ray.remote(job)
+        refs = [remote.options(num_cpus=cpus(c)).remote(c) for c in configs]
         return ray.get(refs)

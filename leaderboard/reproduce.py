@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from factorynav.tasks import episodes as ep
+from factorynav.tasks import factory_plan as fp
 
 SHIPPED_RESULTS = Path(__file__).parent / "results"
 SHIPPED_BASELINES = ("oracle", "expert", "reactive", "random")
@@ -50,7 +51,7 @@ class ReproduceConfig:
 
 
 def shipped_regions(models_dir: Path) -> list[int]:
-    return [r for r in (1, 2, 3, 4) if (models_dir / f"region{r}.pt").is_file()]
+    return [r.index for r in fp.REGIONS if (models_dir / f"region{r.index}.pt").is_file()]
 
 
 def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, dict, list[str]]]:
@@ -121,7 +122,7 @@ def ablation_table(runs: dict, models_dir: Path = GLOBAL_MODEL.parent) -> tuple[
 def route_episode(results_path: Path) -> int:
     """The held-out full-map episode to draw: the first success that crossed the most channels
     (the first episode when nothing succeeded)."""
-    from factorynav.leaderboard.results import read_run
+    from factorynav.benchmark.results import read_run
 
     eps = ep.episodes_for(ep.FULL_TASK_ID, "heldout")
     records = read_run(results_path).records if results_path.is_file() else []

@@ -13,12 +13,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from factorynav.benchmark import metrics
-from factorynav.leaderboard.results import ResultsError, validate_file
+from factorynav.benchmark.results import ResultsError, validate_file
+from factorynav.tasks.registration import TASKS
 from factorynav.leaderboard.verify import verification_of
 
-COLUMNS = [("FactoryNav-Region1-v0", "region 1"), ("FactoryNav-Region2-v0", "region 2"),
-           ("FactoryNav-Region3-v0", "region 3"), ("FactoryNav-Region4-v0", "region 4"),
-           ("FactoryNav-Full-v0", "entire env")]
+# one column per task, in the registration's order (a new region's task becomes a column)
+COLUMNS = [(task_id, f"region {spec.region}" if spec.region else "entire env") for task_id, spec in TASKS.items()]
 # Table I of the paper (success rate of its distributed LSTM-PPO; split not stated there).
 PAPER_ROW_NAME = "paper (Table I)"
 PAPER_SUCCESS = {"FactoryNav-Region1-v0": 0.95, "FactoryNav-Region2-v0": 0.77, "FactoryNav-Region3-v0": 0.78,

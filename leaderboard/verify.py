@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factorynav.leaderboard.results import ResultsError, validate_file
+from factorynav.benchmark.results import ResultsError, validate_file
 
 EXACT_FIELDS = ("episode_id", "success", "collision", "timeout", "steps")
 CLOSE_FIELDS = ("path_length", "final_distance", "spl")
@@ -162,7 +162,7 @@ def write_record(report: VerifyReport) -> Path:
     import json
     from datetime import datetime, timezone
 
-    from factorynav.leaderboard.results import code_revision
+    from factorynav.benchmark.results import code_revision
 
     out = record_path(report.path)
     out.write_text(json.dumps({

@@ -16,9 +16,9 @@ import pytest
 from factorynav.benchmark import metrics
 from factorynav.benchmark.agents import Agent, AgentError, build_agent, list_agents, register_agent, resolve_agent
 from factorynav.benchmark.evaluate import EvalConfig, evaluate
-from factorynav.leaderboard.results import ResultsError, read_run
+from factorynav.benchmark.results import ResultsError, read_run
 
-QUIET = dict(progress=False, wandb=False)
+QUIET = dict(progress=False)
 
 
 def _records(path):
@@ -240,6 +240,8 @@ def test_bad_evaluation_requests():
         evaluate(EvalConfig(agent="random", task="FactoryNav-Region1-v0", split="val", **QUIET))
     with pytest.raises(ValueError, match="video episodes"):
         evaluate(EvalConfig(agent="random", task="FactoryNav-Region1-v0", episodes=2, video_episodes=[5], **QUIET))
+    with pytest.raises(ValueError, match="needs a video_recorder"):
+        evaluate(EvalConfig(agent="random", task="FactoryNav-Region1-v0", episodes=2, video_episodes=[1], **QUIET))
 
 
 ORACLE_SAMPLE = [("FactoryNav-Region1-v0", "train", 11), ("FactoryNav-Region1-v0", "heldout", 23),
@@ -276,8 +278,10 @@ def test_privileged_state_goes_only_to_privileged_agents(make_shared_env):
 def test_video_of_chosen_episodes(tmp_path):
     import imageio.v2 as imageio
 
+    from factorynav.leaderboard.video import EpisodeVideo
+
     evaluate(EvalConfig(agent="random", task="FactoryNav-Region2-v0", episodes=2, out=str(tmp_path / "v.jsonl"),
-                        video_episodes=[1], video_dir=str(tmp_path / "videos"), **QUIET))
+                        video_episodes=[1], video_dir=str(tmp_path / "videos"), video_recorder=EpisodeVideo, **QUIET))
     files = list((tmp_path / "videos").glob("*.mp4"))
     assert [f.name for f in files] == ["R2-heldout-001.mp4"]
     reader = imageio.get_reader(files[0])
@@ -289,10 +293,13 @@ def test_video_of_chosen_episodes(tmp_path):
 
 
 def test_wandb_offline_run_records_config_summary_and_table(tmp_path):
-    from factorynav.leaderboard.wandb_log import read_offline_run
+    from functools import partial
 
+    from factorynav.leaderboard.wandb_log import log_evaluation, read_offline_run
+
+    report = partial(log_evaluation, project="fn-test", entity=None, mode="offline", directory=str(tmp_path / "wb"))
     s = evaluate(EvalConfig(agent="random", task="FactoryNav-Region4-v0", episodes=3, out=str(tmp_path / "w.jsonl"),
-                            progress=False, wandb=True, wandb_dir=str(tmp_path / "wb"), wandb_project="fn-test"))
+                            progress=False, reporters=(report,)))
     runs = list((tmp_path / "wb" / "wandb").glob("offline-run-*"))
     assert len(runs) == 1
     logged = read_offline_run(runs[0])

@@ -333,3 +333,12 @@ def test_reward_override_changes_the_reward_itself():
         finally:
             env.close()
     assert np.allclose(np.subtract(rewards[-0.03], rewards[-1.0]), 0.97, atol=1e-4)
+
+
+def test_every_region_of_the_plan_is_a_named_task_class():
+    from factorynav.tasks.registration import TASK_CLASSES
+
+    assert {t.region for t in T.TASKS.values() if t.region} == {r.index for r in fp.REGIONS}
+    for task_id, cls in TASK_CLASSES.items():
+        assert cls.task.task_id == task_id and cls.__name__.startswith("FactoryNav") and cls.__doc__.startswith(task_id)
+        assert gym.spec(task_id).max_episode_steps == cls.task.max_episode_steps

@@ -21,12 +21,12 @@ import pytest
 import torch
 
 from factorynav.benchmark.evaluate import EvalConfig, EvaluationError, evaluate
-from factorynav.leaderboard import results as rio
+from factorynav.benchmark import results as rio
 from factorynav.leaderboard import tables
 from factorynav.tasks import episodes as ep
 
 torch.set_num_threads(1)
-QUIET = dict(progress=False, wandb=False)
+QUIET = dict(progress=False)
 CLI = [sys.executable, "-m", "factorynav.benchmark.cli"]
 ENV = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="disabled")
 

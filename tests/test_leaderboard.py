@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from factorynav.leaderboard import results as rio
+from factorynav.benchmark import results as rio
 from factorynav.leaderboard import tables
 from factorynav.tasks import episodes as ep
 

@@ -23,7 +23,7 @@ def _strip(records):
 
 def test_evaluation_shards_over_ray_match_local_workers(local_ray, tmp_path):
     from factorynav.benchmark.evaluate import EvalConfig, evaluate
-    from factorynav.leaderboard.results import read_run
+    from factorynav.benchmark.results import read_run
 
     common = dict(agent="random", task="FactoryNav-Region3-v0", split="heldout", episodes=3, seed=5, progress=False)
     evaluate(EvalConfig(workers=1, out=str(tmp_path / "local.jsonl"), **common))
@@ -33,8 +33,7 @@ def test_evaluation_shards_over_ray_match_local_workers(local_ray, tmp_path):
 
 
 def test_training_jobs_run_on_ray(local_ray, tmp_path):
-    from factorynav.baselines.lstm_ppo.train_regions import region_config
-    from factorynav.benchmark.ray_backend import train_jobs
+    from factorynav.baselines.lstm_ppo.train_regions import region_config, train_jobs
 
     cfg = region_config(4, tmp_path, dict(num_envs=1, num_steps=16, seq_len=8, num_minibatches=1, update_epochs=1,
                                           total_env_steps=32, eval_every=1, eval_episodes=1, max_episode_steps=16,

@@ -374,7 +374,7 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     `models_dir/region<N>.pt`, its log and a meta.json (command, steps, expert labels, wall time)."""
     from factorynav.baselines.dagger.agent import DAGGER_MODELS_DIR
     from factorynav.baselines.lstm_ppo.train import load_checkpoint
-    from factorynav.leaderboard.results import code_revision
+    from factorynav.benchmark.results import code_revision
     from factorynav.tasks.registration import TASKS
 
     run_dir, models_dir = Path(run_dir), Path(models_dir or DAGGER_MODELS_DIR)

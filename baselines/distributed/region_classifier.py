@@ -22,8 +22,9 @@ import torch
 from torch import nn
 
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
+from factorynav.tasks import factory_plan as fp
 
-REGIONS = (1, 2, 3, 4)
+REGIONS = tuple(r.index for r in fp.REGIONS)  # the factory plan's regions, in order
 
 
 def collect_frames(split: str, episodes: int, every: int = 4, task: str = "FactoryNav-Full-v0") -> dict:

@@ -200,7 +200,7 @@ def train(cfg: TrainConfig) -> dict:
         net.load_state_dict(init["model"])
         print(f"initialised from {cfg.init_from} ({init['config']['task']}, {init['state']['global_step']} env steps)",
               flush=True)
-    from factorynav.leaderboard.results import code_revision
+    from factorynav.benchmark.results import code_revision
 
     (run_dir / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), code_revision=code_revision()),
                                                     indent=1))

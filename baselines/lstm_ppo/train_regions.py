@@ -87,11 +87,25 @@ def fine_tune_parent(region: int, run_dir: Path, models_dir: Path = MODELS_DIR) 
     return str(run_dir / "parent.pt")
 
 
+def _train_job(cfg_dict: dict) -> dict:
+    """One region's training as a Ray task (see train_jobs)."""
+    from factorynav.baselines.lstm_ppo.train import config_from_dict, train
+
+    state = train(config_from_dict(cfg_dict))
+    return {k: state[k] for k in ("update", "global_step", "best_heldout", "wall_s")}
+
+
+def train_jobs(configs: list[dict], address: str) -> list[dict]:
+    """Training configs (TrainConfig as dicts) as Ray tasks; each reserves one CPU per env."""
+    from factorynav.benchmark.ray_backend import run_jobs
+
+    return run_jobs(_train_job, configs, address, cpus=lambda c: c.get("num_envs", 2))
+
+
 def train_regions(regions, run_root: Path, overrides: dict, parallel: int = 1, warm_start: int | None = None,
                   ray_address: str | None = None, fine_tune_shipped: bool = False) -> None:
     def launch(configs):
         if ray_address:
-            from factorynav.benchmark.ray_backend import train_jobs
 
             for cfg, out in zip(configs, train_jobs(configs, ray_address)):
                 print(f"done  {cfg['task']}: {out}", flush=True)

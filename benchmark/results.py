@@ -244,7 +244,6 @@ def validate_file(path: str | Path, require_complete: bool = False) -> Run:
     """Full check against the shipped episodes and the task; raises ResultsError with the reason."""
     from factorynav.benchmark.metrics import episode_spl
     from factorynav.tasks import episodes as episode_data
-    from factorynav.tasks.nav_env import RewardConfig
     from factorynav.tasks.registration import TASKS
 
     run = read_run(path)
@@ -261,7 +260,7 @@ def validate_file(path: str | Path, require_complete: bool = False) -> Run:
     except ValueError as e:
         raise ResultsError(f"{path}: {e}") from None
     # the evaluator runs every task with its registered step limit and the default reward (eq. 2)
-    max_steps, radius = TASKS[h["task"]].max_episode_steps, RewardConfig().c_d
+    max_steps, radius = TASKS[h["task"]].max_episode_steps, TASKS[h["task"]].arrival_radius
     seen = set()
     for r in run.records:
         i = r["episode_index"]

@@ -1,16 +1,34 @@
 """The FactoryNav task: point-goal visual navigation in the factory (one env class, five tasks).
 
-ManiSkill3-style: the env's life is in `_load_scene`, `_initialize_episode`, `evaluate` and
-`compute_dense_reward`, and every hook works on batched tensors, so `num_envs > 1` with
-`sim_backend="physx_cuda"` runs the same code. On the CPU backend, `num_envs` is 1 and parallelism
-comes from gymnasium vector envs (`factorynav.tasks.make_vec_env`).
+Task
+    A differential-drive robot with a forward camera drives from a start pose to a target point,
+    with no map: inside one region (FactoryNav-Region1..4-v0) or from one region into another
+    across the channels (FactoryNav-Full-v0). Control at 10 Hz, physics at 50 Hz.
+Randomisation
+    Each reset picks one episode of the task's split (train / validation / heldout) from the
+    versioned episodes file, with ManiSkill's per-env episode RNG, or the one asked for with
+    `reset(options={"episode_index": i})` / `{"episode_id": ...}`. The world is fixed by the
+    factory plan (`plan_seed`); episodes are data, not sampled at run time.
+Success and failure
+    Success: the robot's centre within the task's arrival radius (0.5 m, the paper's c_d) of the
+    target. Failure: any contact of the base with a wall or prop (collision). Both end the episode;
+    a collision takes precedence. The step limit truncates.
+Observation
+    ManiSkill's structure in every obs mode (the camera under `sensor_data`, the paper's vector
+    inputs under `agent` / `extra`); the paper's flat observation through the one adapter in
+    `factorynav.tasks.observations`, which `make_env` and every agent use.
+Action
+    (linear m/s in [0, 1], angular rad/s in [-1.5, 1.5]); out-of-range values are clipped, wrong
+    shapes and non-finite values are errors.
+Reward
+    Eq. (2) of the paper (`RewardConfig`, `eq2_reward`); `normalized_dense` divides it by
+    max(|r_a|, |r_c|).
 
-Observation: ManiSkill's structure in every ManiSkill obs mode (the camera under `sensor_data`, the
-paper's vector inputs under `agent` / `extra`), and the paper's flat observation through the one
-adapter in `factorynav.tasks.observations`, which `make_env` and every agent use.
-Action: (linear m/s in [0, 1], angular rad/s in [-1.5, 1.5]); out-of-range values are clipped,
-wrong shapes and non-finite values are errors.
-Reward: eq. (2) of the paper, see `RewardConfig`.
+ManiSkill3-style: the env's life is in `_load_scene`, `_initialize_episode`, `evaluate` and
+`compute_dense_reward` on batched tensors, so `num_envs > 1` with `sim_backend="physx_cuda"` runs
+the same code; how each backend reaches the simulator is one object, `self.sim`
+(`factorynav.tasks.sim_access`). `step` is overridden only to compute the reward before the
+observation, because R(t-1) is part of the observation.
 """
 
 from __future__ import annotations
@@ -38,6 +56,7 @@ from factorynav.tasks.lidar import DEFAULT_BEAMS, DEFAULT_RANGE_M, GridLidar
 from factorynav.tasks.observations import DEPTH_RANGE_M, DEPTH_SHAPE, RGB_SHAPE, target_polar
 from factorynav.tasks.occupancy import occupancy_for
 from factorynav.tasks.scene_builder import build_factory
+from factorynav.tasks.sim_access import sim_access_for
 
 CAMERA_FOVY = 1.0  # rad (57 deg vertical, 72 deg horizontal)
 CONTROL_FREQ = 10
@@ -49,14 +68,14 @@ TARGET_COLORS = {"train": (0.1, 0.85, 0.1, 1.0), "validation": (0.2, 0.45, 0.95,
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Eq. (2): r_c on collision; r_a on arrival (distance < c_d); otherwise
-    c_r * (d(t-1) - d(t)) + c_l * v_lin + c_a * v_ang**2 + c_t,
+    """Eq. (2): r_c on collision; r_a on arrival (distance < c_d, the task's arrival radius);
+    otherwise c_r * (d(t-1) - d(t)) + c_l * v_lin + c_a * v_ang**2 + c_t,
     with v_lin, v_ang the (clipped) velocity commanded at step t and d the Euclidean distance (m)
-    from the robot's centre to the target. A collision takes precedence over arrival."""
+    from the robot's centre to the target. A collision takes precedence over arrival.
+    c_d defines success, so it belongs to the task (`TaskSpec.arrival_radius`), not to these overrides."""
 
     r_c: float = -10.0  # collision: the episode ends
     r_a: float = 10.0  # arrival: the episode ends with success
-    c_d: float = 0.5  # arrival radius (m)
     c_r: float = 2.0  # per metre of progress towards the target
     c_l: float = 0.02  # per m/s of forward speed
     c_a: float = -0.05  # per (rad/s)^2 of turning
@@ -69,16 +88,21 @@ class RewardConfig:
             raise ValueError(f"reward_config must be a dict of coefficient overrides, e.g. {{'r_c': -5.0}}; got "
                              f"{type(overrides).__name__} {overrides!r}; accepted keys: {names}")
         overrides = dict(overrides or {})
+        if "c_d" in overrides:
+            raise ValueError(f"c_d is the task's arrival radius ({ARRIVAL_RADIUS_M} m): it defines success, so it "
+                             f"is not a reward coefficient to override; accepted: {names}")
         unknown = sorted(set(overrides) - set(names))
         if unknown:
             raise ValueError(f"unknown reward coefficient(s) {unknown}; accepted: {names}")
         for k, v in overrides.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"reward coefficient {k!r} must be a finite number, got {v!r}")
-        cfg = cls(**{k: float(v) for k, v in overrides.items()})
-        if cfg.c_d <= 0:
-            raise ValueError(f"c_d (the arrival radius) must be positive, got {cfg.c_d}")
-        return cfg
+        return cls(**{k: float(v) for k, v in overrides.items()})
+
+    def shaped(self, progress, v_lin, v_ang):
+        """Eq. (2) between the terminal events; numbers or arrays. The one definition (the
+        distributed agent's channel legs use it too)."""
+        return self.c_r * progress + self.c_l * v_lin + self.c_a * v_ang ** 2 + self.c_t
 
 
 # reset(options=...) keys: FactoryNav's episode choice, and the ones ManiSkill's BaseEnv.reset reads
@@ -100,11 +124,15 @@ def _is_index(c) -> bool:
     return isinstance(c, Integral) and not isinstance(c, (bool, np.bool_))
 
 
+ARRIVAL_RADIUS_M = 0.5  # the paper's c_d
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     task_id: str
     region: int | None  # None: the whole factory
     max_episode_steps: int
+    arrival_radius: float = ARRIVAL_RADIUS_M  # success: the robot's centre this close to the target (m)
 
 
 class FactoryNavEnv(BaseEnv):
@@ -177,8 +205,7 @@ class FactoryNavEnv(BaseEnv):
 
     def _load_scene(self, options: dict):
         self.factory = build_factory(self.scene, self.plan)
-        if not self.gpu_sim_enabled:
-            self._base_entity = self.agent.base_link._bodies[0].entity
+        self.sim = sim_access_for(self)
         builder = self.scene.create_actor_builder()
         h = TARGET_CUBE_SIZE / 2
         builder.add_box_visual(half_size=[h, h, h],
@@ -220,10 +247,7 @@ class FactoryNavEnv(BaseEnv):
         qpos[:, :3] = start
         self.agent.robot.set_qpos(qpos)  # set_* on a partial reset writes only env_idx's rows
         self.agent.robot.set_qvel(torch.zeros_like(qpos))
-        if not self.gpu_sim_enabled:  # PhysX keeps joint accelerations/forces across a teleport
-            art = self.agent.robot._objs[0]
-            art.set_qacc(np.zeros(art.dof, np.float32))
-            art.set_qf(np.zeros(art.dof, np.float32))
+        self.sim.forget_dynamics()
         # the last episode's velocity targets would otherwise push the first physics sub-steps
         self.agent.robot.set_joint_drive_velocity_targets(
             torch.zeros(k, 3, device=self.device), self.agent.controller.joints,
@@ -337,8 +361,7 @@ class FactoryNavEnv(BaseEnv):
         """BaseEnv._step_action for one known controller: fewer Python calls per step."""
         controller = self.agent.controller
         controller.set_action(action)
-        if self.gpu_sim_enabled:
-            self.scene.px.gpu_apply_articulation_target_velocity()
+        self.sim.apply_velocity_targets()
         self._before_control_step()
         for _ in range(self._sim_steps_per_control):
             controller.before_simulation_step()
@@ -352,33 +375,15 @@ class FactoryNavEnv(BaseEnv):
 
     def _after_simulation_step(self):
         # contacts reflect only the last physics sub-step, so sum them over the control step
-        self._impulse_sum = self._impulse_sum + self._base_contact_impulse()
-
-    def _base_contact_impulse(self):
-        if self.gpu_sim_enabled:
-            return torch.linalg.norm(self.agent.base_link.get_net_contact_impulses(), dim=-1)
-        base = self._base_entity  # set in _load_scene: the entity is fixed for the scene's life
-        total = 0.0
-        for c in self.scene.px.get_contacts():
-            if c.bodies[0].entity is base or c.bodies[1].entity is base:
-                for p in c.points:
-                    x, y, z = p.impulse
-                    total += math.sqrt(x * x + y * y + z * z)
-        return total
+        self._impulse_sum = self._impulse_sum + self.sim.base_contact_impulse()
 
     def _after_control_step(self):
-        c_d = self.reward_config.c_d
-        if self.gpu_sim_enabled:
-            self.scene._gpu_fetch_all()
-            self.contact_impulse = self._impulse_sum
-            xy, self.path_length, distance, self.collided, self.arrived = advance_episode(
-                torch, self.robot_pose, self._prev_xy, self.path_length, self.target_xy, self.contact_impulse, c_d)
-        else:  # one env: the same function on numpy views (see observation_from)
-            self.contact_impulse = torch.tensor([self._impulse_sum], dtype=torch.float32)
-            out = advance_episode(np, self.agent.robot._objs[0].qpos[None, :3], self._prev_xy.numpy(),
-                                  self.path_length.numpy(), self.target_xy.numpy(), self.contact_impulse.numpy(), c_d)
-            xy, self.path_length, distance, self.collided, self.arrived = (torch.from_numpy(np.ascontiguousarray(v))
-                                                                           for v in out)
+        sim = self.sim
+        sim.fetch()
+        self.contact_impulse = sim.impulse_tensor(self._impulse_sum)
+        out = advance_episode(sim.xp, sim.pose(), *map(sim.array, (self._prev_xy, self.path_length, self.target_xy,
+                                                                   self.contact_impulse)), self.task.arrival_radius)
+        xy, self.path_length, distance, self.collided, self.arrived = map(sim.tensor, out)
         self._prev_xy = xy
         self.prev_distance, self.distance = self.distance, distance
 
@@ -408,14 +413,9 @@ class FactoryNavEnv(BaseEnv):
         )
 
     def compute_dense_reward(self, obs, action: torch.Tensor, info: dict) -> torch.Tensor:
-        if self.gpu_sim_enabled:
-            reward = eq2_reward(torch, self.reward_config, self.prev_distance, self.distance, action,
-                                self.collided, self.arrived)
-        else:
-            reward = torch.from_numpy(eq2_reward(np, self.reward_config, self.prev_distance.numpy(),
-                                                 self.distance.numpy(), action.numpy(), self.collided.numpy(),
-                                                 self.arrived.numpy()))
-        return reward
+        sim = self.sim
+        return sim.tensor(eq2_reward(sim.xp, self.reward_config, *map(sim.array, (
+            self.prev_distance, self.distance, action, self.collided, self.arrived))))
 
     def compute_normalized_dense_reward(self, obs, action: torch.Tensor, info: dict) -> torch.Tensor:
         return self.compute_dense_reward(obs, action, info) * self._reward_scale
@@ -429,11 +429,8 @@ class FactoryNavEnv(BaseEnv):
         mode = self._obs_mode
         if mode == "none":
             return {}
-        if self.gpu_sim_enabled:
-            xp, pose, target_xy = torch, self.robot_pose, self.target_xy
-        else:  # CPU, one env: numpy on zero-copy views costs a fraction of torch's per-op dispatch here
-            xp, pose, target_xy = np, self.agent.robot._objs[0].qpos[None, :3], self.target_xy.numpy()
-        tensor = (lambda v: v) if self.gpu_sim_enabled else torch.from_numpy
+        sim = self.sim
+        xp, pose, target_xy, tensor = sim.xp, sim.pose(), sim.array(self.target_xy), sim.tensor
         agent = {"prev_velocity": self.prev_velocity}
         extra = {"target": tensor(target_polar(xp, pose, target_xy)), "prev_reward": self.last_reward[:, None]}
         if mode in obs_lib.STATE_MODES:
@@ -452,30 +449,17 @@ class FactoryNavEnv(BaseEnv):
             if "depth" in wanted:
                 textures["depth"] = obs_lib.depth_millimetres(position)
         return {"agent": agent, "extra": extra,
-                "sensor_param": {obs_lib.CAMERA_NAME: self._camera_params()},
+                "sensor_param": {obs_lib.CAMERA_NAME: self.sim.camera_params(self._camera)},
                 "sensor_data": {obs_lib.CAMERA_NAME: textures}}
 
-    def _camera_params(self) -> dict:
-        cam = self._sensors[obs_lib.CAMERA_NAME]
-        if self.gpu_sim_enabled:
-            return cam.get_params()
-        rc = cam.camera._render_cameras[0]  # CPU: straight from the one SAPIEN camera
-        return {"extrinsic_cv": torch.from_numpy(rc.get_extrinsic_matrix())[None],
-                "cam2world_gl": torch.from_numpy(rc.get_model_matrix())[None],
-                "intrinsic_cv": torch.from_numpy(rc.get_intrinsic_matrix())[None]}
+    @property
+    def _camera(self):
+        return self._sensors[obs_lib.CAMERA_NAME]
 
     _render_submitted = False
 
     def _submit_render(self):
-        cam = self._sensors["first_person"]
-        if self.gpu_sim_enabled:
-            self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
-            cam.capture()
-        else:
-            # CPU: talk to the one SAPIEN camera directly; ManiSkill's generic sensor path costs
-            # more Python per step than the picture itself.
-            self.scene.sub_scenes[0].update_render()
-            cam.camera._render_cameras[0].take_picture()
+        self.sim.submit_render(self._camera)
         self._render_submitted = True
 
     def _render_first_person(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -483,21 +467,14 @@ class FactoryNavEnv(BaseEnv):
         if not self._render_submitted:
             self._submit_render()
         self._render_submitted = False
-        cam = self._sensors["first_person"]
-        if self.gpu_sim_enabled:
-            color, position = cam.camera.get_picture(["Color", "PositionSegmentation"])
-            return color, position
-        rc = cam.camera._render_cameras[0]
-        return (torch.from_numpy(rc.get_picture("Color"))[None],
-                torch.from_numpy(rc.get_picture("PositionSegmentation"))[None])
+        return self.sim.pictures(self._camera)
 
     def _prev_reward_bounds(self) -> tuple[float, float]:
         rc = self.reward_config
         vmax = float(robot_lib.ACTION_HIGH[0])
         wmax = float(max(abs(robot_lib.ACTION_LOW[1]), robot_lib.ACTION_HIGH[1]))
         progress = 2.0 * vmax / CONTROL_FREQ  # generous: contact pushes can add to a step's motion
-        shaped = [rc.c_r * s * progress + rc.c_l * v + rc.c_a * w**2 + rc.c_t
-                  for s in (-1, 1) for v in (0.0, vmax) for w in (0.0, wmax)]
+        shaped = [rc.shaped(s * progress, v, w) for s in (-1, 1) for v in (0.0, vmax) for w in (0.0, wmax)]
         mode = self._reward_mode
         if mode == "sparse":
             values = [-1.0, 0.0, 1.0]
@@ -541,7 +518,7 @@ class FactoryNavEnv(BaseEnv):
         return [self.episodes[i] for i in self.episode_index.tolist()]
 
 
-def advance_episode(xp, pose, prev_xy, path_length, target_xy, contact_impulse, c_d):
+def advance_episode(xp, pose, prev_xy, path_length, target_xy, contact_impulse, arrival_radius):
     """One control step's bookkeeping, batched; `xp` is numpy or torch (see observation_from).
 
     Returns the new (xy, path length, distance to target, collided, arrived)."""
@@ -549,12 +526,12 @@ def advance_episode(xp, pose, prev_xy, path_length, target_xy, contact_impulse, 
     path_length = path_length + xp.hypot(xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1])
     distance = xp.hypot(target_xy[:, 0] - xy[:, 0], target_xy[:, 1] - xy[:, 1])
     collided = contact_impulse > 1e-6
-    return xy, path_length, distance, collided, (distance < c_d) & ~collided
+    return xy, path_length, distance, collided, (distance < arrival_radius) & ~collided
 
 
 def eq2_reward(xp, rc: RewardConfig, prev_distance, distance, action, collided, arrived):
     """Eq. (2) of the paper, batched (collision first, then arrival, then the shaped reward)."""
-    shaped = (rc.c_r * (prev_distance - distance) + rc.c_l * action[:, 0] + rc.c_a * action[:, 1] ** 2 + rc.c_t)
+    shaped = rc.shaped(prev_distance - distance, action[:, 0], action[:, 1])
     return xp.where(collided, rc.r_c, xp.where(arrived, rc.r_a, shaped))
 
 

@@ -199,7 +199,7 @@ def test_scripted_drive_reaches_the_target_with_r_a_and_eq2_holds(make_shared_en
         if term or trunc:
             break
     assert term and info["success"] and not info["collision"]
-    assert r == rc.r_a and d < rc.c_d
+    assert r == rc.r_a and d < base.task.arrival_radius
     ep = base.current_episodes[0]
     assert regions == {ep["start_region"], *range(min(ep["start_region"], ep["target_region"]),
                                                    max(ep["start_region"], ep["target_region"]) + 1)}
@@ -239,12 +239,12 @@ def test_unknown_split_names_the_accepted_ones():
 
 
 def test_unknown_or_bad_reward_coefficient():
-    with pytest.raises(ValueError, match=r"unknown reward coefficient.*\['r_x'\].*accepted: \['r_c', 'r_a', 'c_d'"):
+    with pytest.raises(ValueError, match=r"unknown reward coefficient.*\['r_x'\].*accepted: \['r_c', 'r_a', 'c_r'"):
         RewardConfig.from_overrides({"r_x": 1.0})
     with pytest.raises(ValueError, match="finite number"):
         RewardConfig.from_overrides({"r_c": float("nan")})
-    with pytest.raises(ValueError, match="arrival radius"):
-        RewardConfig.from_overrides({"c_d": 0})
+    with pytest.raises(ValueError, match="c_d is the task's arrival radius"):
+        RewardConfig.from_overrides({"c_d": 0.3})
     with pytest.raises(ValueError, match="unknown reward coefficient"):
         gym.make("FactoryNav-Region1-v0", reward_config={"collision": -1})
 

@@ -34,7 +34,7 @@ from factorynav.baselines.lstm_ppo.agent import MODELS_DIR, load_network, policy
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, as_numpy_action, preprocess
 from factorynav.benchmark.agents import Agent, AgentError, Localization, register_agent
 from factorynav.tasks import factory_plan as fp
-from factorynav.tasks.nav_env import RewardConfig
+from factorynav.tasks.nav_env import ARRIVAL_RADIUS_M, RewardConfig
 
 DEFAULT_CLASSIFIER = Path(__file__).parent / "models" / "region_classifier.pt"
 REGION_SOURCES = ("classifier", "true")
@@ -201,8 +201,7 @@ class DistributedLSTMPPOAgent(Agent):
         if self._leg_prev_distance is None:
             r = 0.0
         else:
-            rc = self.reward
-            r = rc.c_r * (self._leg_prev_distance - d) + rc.c_l * v + rc.c_a * w * w + rc.c_t
+            r = self.reward.shaped(self._leg_prev_distance - d, v, w)
         self._leg_prev_distance = d
         return dict(obs, target=np.array([d, bearing], np.float32), prev_reward=np.array([r], np.float32))
 
@@ -221,7 +220,7 @@ class DistributedLSTMPPOAgent(Agent):
                                     route=list(self.tracker.route)))
         else:
             here, nxt = self.tracker.region, self.tracker.next_region
-            reached = nxt is not None and math.dist(pose[:2], self.graph.channel(here, nxt).subgoals[nxt]) < self.reward.c_d
+            reached = nxt is not None and math.dist(pose[:2], self.graph.channel(here, nxt).subgoals[nxt]) < ARRIVAL_RADIUS_M
             near = {n for n in self.graph.neighbours(here)
                     if math.dist(pose[:2], self.graph.channel(here, n).center) < self.near_channel_m}
             before = here

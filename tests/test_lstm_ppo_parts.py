@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, count_parameters, preprocess
-from factorynav.baselines.lstm_ppo.rollout import chunk_starts, compute_gae, gather, gather_state, minibatches
+from factorynav.baselines.lstm_ppo.recurrent_batches import chunk_starts, compute_gae, gather, gather_state, minibatches
 
 
 def _fake_obs(T, N, rng):

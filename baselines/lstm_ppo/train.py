@@ -3,11 +3,15 @@
     python -m factorynav.baselines.lstm_ppo.train --task FactoryNav-Region1-v0 --total-env-steps 450000
 
 A region task trains on the region's channel curriculum (curriculum.py: training targets plus
-channel sub-goals) unless `--episodes-path` names other episodes. Every `eval_every` updates the
-greedy policy is scored on the region's held-out targets with the benchmark's own `run_episode`; as
-in the paper, held-out success decides whether training goes on: it stops when that success has
-not improved for `patience` evaluations (after at least `min_env_steps`) or when the step budget
-runs out, and `best.pt` is the model with the best held-out success. Training-episode success of
+channel sub-goals) unless `--episodes-path` names other episodes. One update is five steps, each a
+function below: collect a rollout (`collect_rollout`), GAE, the PPO update (`ppo_update`), the
+validation check, the checkpoint. Every `eval_every` updates the greedy policy is scored on the
+task's validation episodes (targets disjoint from training and held-out ones) with the benchmark's
+own `run_episode`; as in the paper, new-target success decides whether training goes on: it stops
+when that success has not improved for `patience` checks (after at least `min_env_steps`) or when
+the step budget runs out, and `best.pt` is the model with the best check (logged as
+`heldout_success`, the name the v1 logs use). The scored held-out split is never touched here.
+Training-episode success of
 the last 100 episodes is logged beside it. `last.pt` is written every `checkpoint_every` updates
 (atomically): a run killed with SIGKILL resumes from it with network, optimizer, counters, history,
 the numpy and torch RNG states and the episode sampler restored, and `log.jsonl` cut back to the
@@ -34,7 +38,7 @@ import torch
 
 from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, preprocess
-from factorynav.baselines.lstm_ppo.rollout import (chunk_starts, compute_gae, gather, gather_state,
+from factorynav.baselines.lstm_ppo.recurrent_batches import (chunk_starts, compute_gae, gather, gather_state,
                                                    minibatches)
 from factorynav.benchmark.evaluate import run_episode  # imported up front: a long run must not pick up edits
 
@@ -161,24 +165,149 @@ def truncate_log(log: Path, update: int, key: str = "update") -> int:
     return dropped
 
 
-def evaluate_heldout(net: LocalRegionNet, env, episodes: int, seed: int) -> float:
-    """Greedy success rate on the first `episodes` held-out episodes (the benchmark protocol)."""
+def validation_success(net: LocalRegionNet, env, episodes: int, seed: int) -> float:
+    """Greedy success rate on the first `episodes` validation episodes (the benchmark's run_episode)."""
     agent = LSTMPPOAgent.from_network(net)
     return float(np.mean([run_episode(env, agent, i, seed)["success"] for i in range(episodes)]))
 
 
-def train(cfg: TrainConfig) -> dict:
-    from factorynav.tasks import make_env, make_vec_env
+@dataclass
+class Rollout:
+    """One rollout, time-major (T, N, ...): what the update needs.
 
-    run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    # One thread: with more, any other busy process (a worker env, a second training run) makes
-    # the update's OpenMP threads wait on each other (measured: 0.4 s -> 44 s per update).
-    torch.set_num_threads(cfg.torch_threads)
-    torch.manual_seed(cfg.seed)
+    The `valid` / `start` contract (gymnasium's NEXT_STEP autoreset): the step after an env's
+    episode ends only resets it (its action is ignored, its reward is 0): `valid` is False there,
+    and the step is masked out of every loss and counter. The step after that acts on the new
+    episode's first observation: `start` is True there and the LSTM state is zeroed before it."""
+
+    obs: dict
+    start: torch.Tensor
+    h: torch.Tensor  # the LSTM state each step was acted from (after any zeroing)
+    c: torch.Tensor
+    action: torch.Tensor
+    logprob: torch.Tensor
+    value: torch.Tensor
+    reward: torch.Tensor
+    done: torch.Tensor
+    valid: torch.Tensor
+    last_value: torch.Tensor  # V of the observation after the last step (0 where it starts an episode)
+    env_time_s: float
+
+
+@dataclass
+class EnvsInProgress:
+    """What the envs carry from one rollout into the next."""
+
+    obs: dict
+    lstm: tuple
+    start_next: torch.Tensor
+    prev_done: np.ndarray
+    truncated: torch.Tensor | None
+    ep_return: np.ndarray
+    current: list  # each env's training episode in progress and its number k in the sampler
+    episode_k: list
+    recent: deque  # success of the last 100 training episodes
+
+
+def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", state: dict,
+                    cfg: "TrainConfig") -> Rollout:
+    """Act for T steps in N envs; finished episodes are logged in `state` and the next training
+    episodes chosen by the sampler."""
+    N, T = cfg.num_envs, cfg.num_steps
+    buf = {k: [] for k in ("obs", "start", "h", "c", "action", "logprob", "value", "reward", "done", "valid")}
+    t_env = 0.0
+    for _t in range(T):
+        x = preprocess(run.obs)
+        starts = run.start_next
+        keep = (~starts).float().view(1, -1, 1)
+        lstm = (run.lstm[0] * keep, run.lstm[1] * keep)
+        buf["h"].append(lstm[0])
+        buf["c"].append(lstm[1])
+        with torch.no_grad():
+            feat, run.lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool), lstm)
+            dist, value = net.heads(feat[0])
+            action = dist.sample()
+        if cfg.bootstrap_truncation and buf["reward"]:
+            # this step's input is the last observation of an env cut at the time limit one step
+            # ago (its reset comes now), with that episode's LSTM state: value = V(s_T)
+            buf["reward"][-1] = truncation_bootstrap(buf["reward"][-1], value, run.truncated, cfg.gamma)
+        t0 = time.perf_counter()
+        run.obs, reward, term, trunc, info = envs.step(action.numpy())
+        t_env += time.perf_counter() - t0
+        done = np.logical_or(term, trunc)
+        valid = ~run.prev_done
+        for k, v in (("obs", x), ("start", starts), ("action", action),
+                     ("logprob", dist.log_prob(action).sum(-1)), ("value", value),
+                     ("reward", torch.as_tensor(reward * cfg.reward_scale * valid, dtype=torch.float32)),
+                     ("done", torch.as_tensor(done)), ("valid", torch.as_tensor(valid))):
+            buf[k].append(v)
+        run.ep_return += reward * valid
+        for n in np.nonzero(done & valid)[0]:
+            run.recent.append(bool(info["success"][n]))
+            state["history"].append(dict(step=state["global_step"], success=bool(info["success"][n]),
+                                         ret=float(run.ep_return[n]), env=int(n), k=run.episode_k[n],
+                                         episode=int(info["episode_index"][n])))
+            run.ep_return[n] = 0.0
+            run.episode_k[n], run.current[n] = sampler.next(int(n))
+            envs.set_autoreset_options(int(n), {"episode_index": run.current[n]})
+        run.start_next = torch.as_tensor(run.prev_done)  # the reset step just returned a first observation
+        run.prev_done = done & valid
+        run.truncated = torch.as_tensor(trunc & ~term & valid)
+        state["global_step"] += int(valid.sum())
+    with torch.no_grad():  # V of the observation after the rollout, for GAE (and a cut at its end)
+        x = preprocess(run.obs)
+        keep = (~run.start_next).float().view(1, -1, 1)
+        feat, _ = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool),
+                             (run.lstm[0] * keep, run.lstm[1] * keep))
+        _, last_value = net.heads(feat[0])
+    if cfg.bootstrap_truncation:
+        buf["reward"][-1] = truncation_bootstrap(buf["reward"][-1], last_value, run.truncated, cfg.gamma)
+    stack = {k: torch.stack(buf[k]) for k in buf if k != "obs"}
+    return Rollout(obs={k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]},
+                   last_value=last_value * (~run.start_next).float(), env_time_s=t_env,
+                   **{k: (v.float() if k == "valid" else v) for k, v in stack.items()})
+
+
+def ppo_update(net, opt, ro: Rollout, adv: torch.Tensor, ret: torch.Tensor, chunks, rng: np.random.Generator,
+               cfg: "TrainConfig") -> np.ndarray:
+    """`update_epochs` passes over sequence-chunk minibatches; returns the mean policy loss, value
+    loss, entropy, approx. KL and clip fraction over the valid steps."""
+    stats, L = [], cfg.seq_len
+    for _epoch in range(cfg.update_epochs):
+        for mb in minibatches(chunks, cfg.num_minibatches, rng):
+            feat, _ = net.unroll({k: gather(v, mb, L) for k, v in ro.obs.items()}, gather(ro.start, mb, L),
+                                 gather_state(ro.h, ro.c, mb))
+            dist, value = net.heads(feat)
+            logp = dist.log_prob(gather(ro.action, mb, L)).sum(-1)
+            m = gather(ro.valid, mb, L)
+            a = gather(adv, mb, L)
+            a_valid = a[m > 0]
+            if a_valid.numel() > 1:  # normalise over the real (non-reset) steps only
+                a = (a - a_valid.mean()) / (a_valid.std() + 1e-8)
+            ratio = (logp - gather(ro.logprob, mb, L)).exp()
+            pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef))
+            v_loss = 0.5 * (value - gather(ret, mb, L)) ** 2
+            ent = dist.entropy().sum(-1)
+            denom = m.sum().clamp(min=1)
+            loss = ((pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent) * m).sum() / denom
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+            opt.step()
+            with torch.no_grad():
+                log_ratio = logp - gather(ro.logprob, mb, L)
+                approx_kl = ((log_ratio.exp() - 1) - log_ratio)  # Schulman's low-variance estimator
+                clipped = ((ratio - 1).abs() > cfg.clip_coef).float()
+                stats.append([float((pg * m).sum() / denom), float((v_loss * m).sum() / denom),
+                              float((ent * m).sum() / denom), float((approx_kl * m).sum() / denom),
+                              float((clipped * m).sum() / denom)])
+    return np.mean(stats, 0)
+
+
+def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
+    """Counters, RNG and sampler state: from `last.pt` if the run was interrupted, else fresh
+    (optionally with the weights of `init_from`)."""
     rng = np.random.default_rng(cfg.seed)
-    net = LocalRegionNet(cfg.net)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
     state = dict(update=0, global_step=0, best_heldout=-1.0, evals_since_best=0, history=[], evals=[], wall_s=0.0)
     last = run_dir / "last.pt"
     resumed_rng, sampler_state = None, None
@@ -200,16 +329,29 @@ def train(cfg: TrainConfig) -> dict:
         net.load_state_dict(init["model"])
         print(f"initialised from {cfg.init_from} ({init['config']['task']}, {init['state']['global_step']} env steps)",
               flush=True)
-    from factorynav.benchmark.results import code_revision
+    return state, rng, resumed_rng, sampler_state
 
+
+def train(cfg: TrainConfig) -> dict:
+    from factorynav.benchmark.results import code_revision
+    from factorynav.tasks import episodes as episode_data
+    from factorynav.tasks import make_env, make_vec_env
+
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    # One thread: with more, any other busy process (a worker env, a second training run) makes
+    # the update's OpenMP threads wait on each other (measured: 0.4 s -> 44 s per update).
+    torch.set_num_threads(cfg.torch_threads)
+    torch.manual_seed(cfg.seed)
+    net = LocalRegionNet(cfg.net)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
+    state, rng, resumed_rng, sampler_state = _start_or_resume(cfg, run_dir, net, opt)
     (run_dir / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), code_revision=code_revision()),
                                                     indent=1))
 
     env_kw = dict(max_episode_steps=cfg.max_episode_steps, episodes_path=_training_episodes(cfg, run_dir))
     envs = make_vec_env(cfg.task, cfg.num_envs, split="train", **env_kw)
     eval_env = make_env(cfg.task, split="validation", **env_kw)
-    from factorynav.tasks import episodes as episode_data
-
     n_train = len(episode_data.episodes_for(cfg.task, "train", env_kw["episodes_path"] or episode_data.DEFAULT_EPISODES_PATH))
     if sampler_state is not None:
         sampler = EpisodeSampler(cfg.seed, n_train, cfg.num_envs, sampler_state["counts"])
@@ -219,125 +361,47 @@ def train(cfg: TrainConfig) -> dict:
         sampler = EpisodeSampler(cfg.seed, n_train, cfg.num_envs)
         episode_k, current = map(list, zip(*(sampler.next(n) for n in range(cfg.num_envs))))
     wb = _wandb(cfg, run_dir)
-    N, T = cfg.num_envs, cfg.num_steps
-    chunks = chunk_starts(T, N, cfg.seq_len)
-    recent = deque((h["success"] for h in state["history"][-100:]), maxlen=100)
+    N = cfg.num_envs
+    chunks = chunk_starts(cfg.num_steps, N, cfg.seq_len)
     log_file = open(run_dir / "log.jsonl", "a")
+    last = run_dir / "last.pt"
     try:
-        obs, _ = envs.reset(seed=cfg.seed + 1000 * state["update"],
-                            options=[{"episode_index": i} for i in current])
+        obs, _ = envs.reset(seed=cfg.seed + 1000 * state["update"], options=[{"episode_index": i} for i in current])
         if resumed_rng is not None:  # restored here, after the envs are built, where it was saved
             rng = _restore_rng(resumed_rng)
-        lstm = net.initial_state(N)
-        start_next = torch.ones(N, dtype=torch.bool)
-        prev_done = np.zeros(N, bool)  # NEXT_STEP autoreset: this step only resets those envs
-        ep_return = np.zeros(N)
+        run = EnvsInProgress(obs=obs, lstm=net.initial_state(N), start_next=torch.ones(N, dtype=torch.bool),
+                             prev_done=np.zeros(N, bool), truncated=None, ep_return=np.zeros(N), current=current,
+                             episode_k=episode_k,
+                             recent=deque((h["success"] for h in state["history"][-100:]), maxlen=100))
+        sampler_now = lambda: dict(counts=list(sampler.counts), current=list(run.current),  # noqa: E731
+                                   current_k=list(run.episode_k))
         while state["global_step"] < cfg.total_env_steps:
+            # 1. collect a rollout with the current policy
             t_update = time.perf_counter()
-            buf = {k: [] for k in ("obs", "start", "h", "c", "action", "logprob", "value", "reward", "done", "valid")}
-            t_env = 0.0
-            for _t in range(T):
-                x = preprocess(obs)
-                starts = start_next
-                keep = (~starts).float().view(1, -1, 1)
-                lstm = (lstm[0] * keep, lstm[1] * keep)
-                buf["h"].append(lstm[0])
-                buf["c"].append(lstm[1])
-                with torch.no_grad():
-                    feat, lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool), lstm)
-                    dist, value = net.heads(feat[0])
-                    action = dist.sample()
-                if cfg.bootstrap_truncation and buf["reward"]:
-                    # this step's input is the last observation of an env cut at the time limit one step
-                    # ago (its reset comes now), with that episode's LSTM state: value = V(s_T)
-                    buf["reward"][-1] = truncation_bootstrap(buf["reward"][-1], value, truncated, cfg.gamma)
-                t0 = time.perf_counter()
-                obs, reward, term, trunc, info = envs.step(action.numpy())
-                t_env += time.perf_counter() - t0
-                done = np.logical_or(term, trunc)
-                valid = ~prev_done
-                for k, v in (("obs", x), ("start", starts), ("action", action),
-                             ("logprob", dist.log_prob(action).sum(-1)), ("value", value),
-                             ("reward", torch.as_tensor(reward * cfg.reward_scale * valid, dtype=torch.float32)),
-                             ("done", torch.as_tensor(done)), ("valid", torch.as_tensor(valid))):
-                    buf[k].append(v)
-                ep_return += reward * valid
-                for n in np.nonzero(done & valid)[0]:
-                    recent.append(bool(info["success"][n]))
-                    state["history"].append(dict(step=state["global_step"], success=bool(info["success"][n]),
-                                                 ret=float(ep_return[n]), env=int(n), k=episode_k[n],
-                                                 episode=int(info["episode_index"][n])))
-                    ep_return[n] = 0.0
-                    episode_k[n], current[n] = sampler.next(int(n))
-                    envs.set_autoreset_options(int(n), {"episode_index": current[n]})
-                start_next = torch.as_tensor(prev_done)  # the reset step just returned a first observation
-                prev_done = done & valid
-                truncated = torch.as_tensor(trunc & ~term & valid)
-                state["global_step"] += int(valid.sum())
-            with torch.no_grad():
-                x = preprocess(obs)
-                keep = (~start_next).float().view(1, -1, 1)
-                feat, _ = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool),
-                                     (lstm[0] * keep, lstm[1] * keep))
-                _, last_value = net.heads(feat[0])
-            if cfg.bootstrap_truncation:
-                buf["reward"][-1] = truncation_bootstrap(buf["reward"][-1], last_value, truncated, cfg.gamma)
-            obs_b = {k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]}
-            starts_b, values, rewards = torch.stack(buf["start"]), torch.stack(buf["value"]), torch.stack(buf["reward"])
-            dones, valid_b = torch.stack(buf["done"]), torch.stack(buf["valid"]).float()
-            actions, old_logp = torch.stack(buf["action"]), torch.stack(buf["logprob"])
-            hs, cs = torch.stack(buf["h"]), torch.stack(buf["c"])
-            adv, ret = compute_gae(rewards, values, dones, last_value * (~start_next).float(), cfg.gamma, cfg.gae_lambda)
-
+            ro = collect_rollout(net, envs, run, sampler, state, cfg)
+            # 2. advantages (GAE) and returns
+            adv, ret = compute_gae(ro.reward, ro.value, ro.done, ro.last_value, cfg.gamma, cfg.gae_lambda)
+            # 3. the PPO update
             t_learn = time.perf_counter()
-            stats = []
-            for _epoch in range(cfg.update_epochs):
-                for mb in minibatches(chunks, cfg.num_minibatches, rng):
-                    L = cfg.seq_len
-                    feat, _ = net.unroll({k: gather(v, mb, L) for k, v in obs_b.items()}, gather(starts_b, mb, L),
-                                         gather_state(hs, cs, mb))
-                    dist, value = net.heads(feat)
-                    logp = dist.log_prob(gather(actions, mb, L)).sum(-1)
-                    m = gather(valid_b, mb, L)
-                    a = gather(adv, mb, L)
-                    a_valid = a[m > 0]
-                    if a_valid.numel() > 1:  # normalise over the real (non-reset) steps only
-                        a = (a - a_valid.mean()) / (a_valid.std() + 1e-8)
-                    ratio = (logp - gather(old_logp, mb, L)).exp()
-                    pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef))
-                    v_loss = 0.5 * (value - gather(ret, mb, L)) ** 2
-                    ent = dist.entropy().sum(-1)
-                    denom = m.sum().clamp(min=1)
-                    loss = ((pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent) * m).sum() / denom
-                    opt.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
-                    opt.step()
-                    with torch.no_grad():
-                        log_ratio = logp - gather(old_logp, mb, L)
-                        approx_kl = ((log_ratio.exp() - 1) - log_ratio)  # Schulman's low-variance estimator
-                        clipped = ((ratio - 1).abs() > cfg.clip_coef).float()
-                        stats.append([float((pg * m).sum() / denom), float((v_loss * m).sum() / denom),
-                                      float((ent * m).sum() / denom), float((approx_kl * m).sum() / denom),
-                                      float((clipped * m).sum() / denom)])
+            pg_l, v_l, ent_v, kl_v, clip_v = ppo_update(net, opt, ro, adv, ret, chunks, rng, cfg)
             state["update"] += 1
             dt = time.perf_counter() - t_update
             state["wall_s"] += dt
-            pg_l, v_l, ent_v, kl_v, clip_v = np.mean(stats, 0)
             last100 = state["history"][-100:]
             row = dict(update=state["update"], env_steps=state["global_step"], train_success_last100=
-                       (float(np.mean(recent)) if recent else None),
+                       (float(np.mean(run.recent)) if run.recent else None),
                        episode_return_last100=(float(np.mean([h["ret"] for h in last100])) if last100 else None),
                        policy_loss=pg_l, value_loss=v_l, entropy=ent_v, approx_kl=kl_v, clip_fraction=clip_v,
-                       env_steps_per_s=float(valid_b.sum()) / dt,  # real steps, as global_step counts them env_time_s=t_env, update_time_s=time.perf_counter() - t_learn,
-                       wall_s=state["wall_s"])
+                       env_steps_per_s=float(ro.valid.sum()) / dt,  # real steps, as global_step counts them
+                       env_time_s=ro.env_time_s, update_time_s=time.perf_counter() - t_learn, wall_s=state["wall_s"])
+            # 4. the validation check: it decides best.pt and whether training goes on
             if state["update"] % cfg.eval_every == 0:
                 t_eval = time.perf_counter()
-                sr = evaluate_heldout(net, eval_env, cfg.eval_episodes, cfg.seed)
+                sr = validation_success(net, eval_env, cfg.eval_episodes, cfg.seed)
                 # the check runs on the validation split since episodes v2; the key keeps the name the
                 # shipped (v1) logs use, where it was the held-out split
                 row["heldout_success"], row["eval_time_s"] = sr, time.perf_counter() - t_eval
-                state["wall_s"] += row["eval_time_s"]  # wall time counts the held-out checks too
+                state["wall_s"] += row["eval_time_s"]  # wall time counts the checks too
                 row["wall_s"] = state["wall_s"]
                 state["evals"].append(dict(update=state["update"], env_steps=state["global_step"], heldout_success=sr))
                 if sr > state["best_heldout"]:
@@ -350,14 +414,13 @@ def train(cfg: TrainConfig) -> dict:
             if wb:
                 wb.log({k: v for k, v in row.items() if v is not None}, step=state["global_step"])
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
-            sampler_now = dict(counts=list(sampler.counts), current=list(current), current_k=list(episode_k))
+            # 5. the checkpoint a killed run resumes from
             if state["update"] % cfg.checkpoint_every == 0:
-                _save(last, _payload(net, opt, cfg, state, rng, sampler_now))
+                _save(last, _payload(net, opt, cfg, state, rng, sampler_now()))
             if state["evals_since_best"] >= cfg.patience and state["global_step"] >= cfg.min_env_steps:
-                print(f"held-out success has not improved for {cfg.patience} evaluations: stopping", flush=True)
+                print(f"validation success has not improved for {cfg.patience} checks: stopping", flush=True)
                 break
-        _save(last, _payload(net, opt, cfg, state, rng,
-                             dict(counts=list(sampler.counts), current=list(current), current_k=list(episode_k))))
+        _save(last, _payload(net, opt, cfg, state, rng, sampler_now()))
     finally:
         log_file.close()
         envs.close()

@@ -125,3 +125,14 @@ def test_bad_maniskill_arguments_say_what_is_accepted():
         _make(control_mode="pd_joint_delta_pos")
     with pytest.raises(ValueError, match="make_env gives the paper's observation"):
         factorynav.tasks.make_env(TASK, obs_mode="state")
+
+
+def test_module_qualified_id_registers_the_tasks_for_maniskill_scripts():
+    """ManiSkill's scripts import only mani_skill; gymnasium's "module:id" form imports ours first."""
+    env = gym.make("factorynav.tasks:FactoryNav-Region2-v0", num_envs=1, obs_mode="state", sim_backend="physx_cpu",
+                   render_backend="cpu", control_mode="base_velocity", reconfiguration_freq=None)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (1, 77) and env.unwrapped.task.task_id == "FactoryNav-Region2-v0"
+    finally:
+        env.close()

@@ -306,6 +306,9 @@ def cmd_verify(args) -> None:
         print(f"verification record: {write_record(report)} (the leaderboard marks this run verified)")
 
 
+SHIPPED_VIDEOS = Path("leaderboard/videos")
+
+
 def cmd_leaderboard(args) -> None:
     from factorynav.leaderboard import tables
 
@@ -317,8 +320,12 @@ def cmd_leaderboard(args) -> None:
         print(f"rejected: {r}", file=sys.stderr)
     from factorynav.leaderboard.site import build_site
 
+    videos = sorted(SHIPPED_VIDEOS.glob("*.mp4")) if args.videos is None else [Path(v) for v in args.videos]
+    for v in videos:
+        if v.suffix != ".mp4" or not v.is_file():
+            raise CliError(f"--videos: {v} is not an .mp4 file")
     figs = Path(args.out) / "figures"
-    index = build_site(built, Path(args.out) / "site", figures={
+    index = build_site(built, Path(args.out) / "site", videos=videos, figures={
         "Success, held-out targets": figs / "success_heldout.png", "Success, training targets": figs / "success_train.png",
         "A route across the factory (cf. the paper's Fig. 7)": figs / "route_full_map.png",
         "Training curves (cf. Fig. 5)": figs / "training_success.png"})
@@ -509,6 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--results-dir", default="leaderboard/results")
     s.add_argument("--out", default="outputs/leaderboard",
                    help="default outputs/leaderboard; maintainers regenerate the shipped page with --out leaderboard")
+    s.add_argument("--videos", nargs="*", default=None, metavar="MP4",
+                   help="episode videos to embed in the site (default: leaderboard/videos/*.mp4 when there are any; "
+                        "make them with `factorynav evaluate --video 0,1 --video-dir DIR`)")
     _add_wandb_args(s)
     s.set_defaults(func=cmd_leaderboard)
     return p

@@ -339,6 +339,11 @@ def test_cli_exits_non_zero_when_an_agent_errored(tmp_path, monkeypatch, capsys)
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
     assert exit_.value.code == 0 and capsys.readouterr().out.startswith("factorynav 0.")
+    import subprocess
+    import sys
+
+    as_module = subprocess.run([sys.executable, "-m", "factorynav", "--version"], capture_output=True, text=True)
+    assert as_module.returncode == 0 and as_module.stdout.startswith("factorynav 0."), as_module.stderr
 
 
 def test_every_builtin_agent_describes_itself():

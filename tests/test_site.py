@@ -5,6 +5,7 @@ links lead to agent pages with the results headers, and a screenshot is taken.""
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 import subprocess
 import sys
 
@@ -85,10 +86,16 @@ def test_agent_link_opens_its_page_with_the_headers(site, browser, tmp_path):
 
 
 def test_leaderboard_command_writes_the_site(results_dir, tmp_path):  # noqa: F811
-    out = subprocess.run([sys.executable, "-m", "factorynav.benchmark.cli", "leaderboard", "--results-dir",
-                          str(results_dir), "--out", str(tmp_path / "lb"), "--wandb-mode", "disabled"],
-                         capture_output=True, text=True)
+    shipped_videos = sorted((Path(__file__).resolve().parents[1] / "leaderboard" / "videos").glob("*.mp4"))
+    assert shipped_videos, "the shipped site embeds a few episode videos"
+    cmd = [sys.executable, "-m", "factorynav.benchmark.cli", "leaderboard", "--results-dir", str(results_dir),
+           "--out", str(tmp_path / "lb"), "--wandb-mode", "disabled", "--videos"]
+    out = subprocess.run(cmd + [str(shipped_videos[0])], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     index = tmp_path / "lb" / "site" / "index.html"
     assert index.is_file() and (tmp_path / "lb" / "site" / "agents" / "beta.html").is_file()
+    assert f'src="videos/{shipped_videos[0].name}"' in index.read_text()
+    assert (tmp_path / "lb" / "site" / "videos" / shipped_videos[0].name).stat().st_size > 10_000
+    bad = subprocess.run(cmd + [str(results_dir)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "is not an .mp4 file" in bad.stderr
     assert "<script" not in index.read_text() and "http" not in index.read_text().split("<body>")[1]  # nothing remote

@@ -47,6 +47,9 @@ def test_wheel_installs_and_reproduces_from_its_own_files(tmp_path):
     where = _run([str(python), "-c", "import factorynav.tasks as t; print(t.__file__)"], cwd=tmp_path).stdout
     assert str(site) in where, where  # not the checkout
 
+    version = _run([str(python), "-m", "factorynav", "--version"], cwd=tmp_path).stdout
+    assert version.strip().endswith("0.1.0"), version
+
     out = tmp_path / "repro"
     _run([str(python), "-c", "import sys; from factorynav.benchmark.cli import main; sys.exit(main(sys.argv[1:]))",
           "reproduce", "--quick", "--out", str(out), "--workers", "1", "--no-progress", "--wandb-mode", "disabled"],

@@ -178,9 +178,7 @@ def run_episode(env, agent: Agent, index: int, seed: int, recorder=None, time_li
 def _run_episode(env, base, agent, index, seed, recorder, watchdog, t0) -> dict:
     obs, info = env.reset(seed=seed + index, options={"episode_index": index})
     episode = base.current_episodes[0]
-    rec = dict(episode_id=episode["episode_id"], episode_index=index, success=False, collision=False,
-               timeout=False, steps=0, path_length=0.0, geodesic_distance=float(episode["geodesic_distance"]),
-               final_distance=round(float(info["distance_to_target"]), 4), spl=0.0, wall_time_s=0.0, error=None)
+    rec = results_io.new_record(episode["episode_id"], index, episode["geodesic_distance"], info["distance_to_target"])
     error = None
     try:
         watchdog.call(agent.reset, seed + index)
@@ -292,10 +290,9 @@ def _failed_record(cfg: EvalConfig, index: int, error: str, wall_s: float) -> di
     from factorynav.tasks import episodes as episode_data
 
     ep = episode_data.episodes_for(cfg.task, cfg.split)[index]
-    d0 = round(math.dist(ep["start"][:2], ep["target"][:2]), 4)
-    return dict(episode_id=ep["episode_id"], episode_index=index, success=False, collision=False, timeout=False,
-                steps=0, path_length=0.0, geodesic_distance=float(ep["geodesic_distance"]), final_distance=d0,
-                spl=0.0, wall_time_s=round(wall_s, 4), error=error)
+    rec = results_io.new_record(ep["episode_id"], index, ep["geodesic_distance"], math.dist(ep["start"][:2], ep["target"][:2]))
+    rec.update(wall_time_s=round(wall_s, 4), error=error)
+    return rec
 
 
 class _Slot:

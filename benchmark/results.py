@@ -40,6 +40,16 @@ EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
     "final_distance": (int, float), "spl": (int, float), "wall_time_s": (int, float),
     "error": (str, type(None)),
 }
+
+
+def new_record(episode_id: str, episode_index: int, geodesic_distance: float, final_distance: float) -> dict:
+    """An episode record before the episode has run: the one place its fields are listed with
+    their starting values (the evaluator fills it in; a lost worker's episode stays like this)."""
+    return dict(episode_id=episode_id, episode_index=episode_index, success=False, collision=False, timeout=False,
+                steps=0, path_length=0.0, geodesic_distance=float(geodesic_distance),
+                final_distance=round(float(final_distance), 4), spl=0.0, wall_time_s=0.0, error=None)
+
+
 HEADER_FIELDS: dict[str, tuple[type, ...]] = {
     "format": (str,), "version": (int,), "type": (str,), "agent": (dict,), "task": (str,), "split": (str,),
     "seed": (int,), "episodes_hash": (str,), "date": (str,), "code_revision": (str,),

@@ -18,9 +18,10 @@ import struct
 import zlib
 from pathlib import Path
 
+from factorynav.benchmark.results import EPISODE_FIELDS
+
 WANDB_MODES = ("offline", "online", "disabled")
-EPISODE_COLUMNS = ["episode_id", "episode_index", "success", "collision", "timeout", "steps", "path_length",
-                   "geodesic_distance", "spl", "final_distance", "wall_time_s", "error"]
+EPISODE_COLUMNS = list(EPISODE_FIELDS)  # the results format's record, column for column
 
 
 def _init(project: str, entity: str | None, mode: str, directory: str | None, **kw):

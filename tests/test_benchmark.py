@@ -360,3 +360,13 @@ def test_a_registered_subclass_gets_its_own_name():
 
     assert resolve_agent("lstm_dagger").name == "lstm_dagger" and resolve_agent("lstm_ppo").name == "lstm_ppo"
     assert resolve_agent("distributed_lstm_dagger").name == "distributed_lstm_dagger"
+
+
+def test_one_episode_record_schema_for_evaluator_validator_and_wandb():
+    from factorynav.benchmark.results import EPISODE_FIELDS, new_record
+    from factorynav.leaderboard.wandb_log import EPISODE_COLUMNS
+
+    rec = new_record("R1-heldout-000", 0, 12.5, 11.23456)
+    assert list(rec) == list(EPISODE_FIELDS) == EPISODE_COLUMNS
+    assert all(isinstance(rec[k], types) for k, types in EPISODE_FIELDS.items())
+    assert rec["final_distance"] == 11.2346 and not rec["success"] and rec["error"] is None

@@ -1,7 +1,8 @@
 """Metrics, each defined once, over per-episode records (dicts as written by the evaluator).
 
 `METRICS` maps a name to a function of a list of records; tables and summaries pick metrics by
-name. Adding a metric is adding one function here with `@metric`.
+name. Adding a metric is adding one function here with `@metric`; `@metric(name, table="label")`
+also gives it a leaderboard table (`TABLE_METRICS`, in the order defined here).
 """
 
 from __future__ import annotations
@@ -11,11 +12,14 @@ from typing import Callable
 
 Records = list[dict]
 METRICS: dict[str, Callable[[Records], float]] = {}
+TABLE_METRICS: dict[str, str] = {}  # metric name -> its table's label
 
 
-def metric(name: str):
+def metric(name: str, table: str | None = None):
     def deco(fn):
         METRICS[name] = fn
+        if table:
+            TABLE_METRICS[name] = table
         return fn
 
     return deco
@@ -35,17 +39,17 @@ def _mean(values) -> float:
     return float(sum(values) / len(values)) if values else float("nan")
 
 
-@metric("success_rate")
+@metric("success_rate", table="success rate")
 def success_rate(records: Records) -> float:
     return _mean(bool(r["success"]) for r in records)
 
 
-@metric("spl")
+@metric("spl", table="SPL")
 def spl(records: Records) -> float:
     return _mean(episode_spl(r["success"], r["geodesic_distance"], r["path_length"]) for r in records)
 
 
-@metric("collision_rate")
+@metric("collision_rate", table="collision rate")
 def collision_rate(records: Records) -> float:
     return _mean(bool(r["collision"]) for r in records)
 

@@ -23,7 +23,7 @@ COLUMNS = [(task_id, f"region {spec.region}" if spec.region else "entire env") f
 PAPER_ROW_NAME = "paper (Table I)"
 PAPER_SUCCESS = {"FactoryNav-Region1-v0": 0.95, "FactoryNav-Region2-v0": 0.77, "FactoryNav-Region3-v0": 0.78,
                  "FactoryNav-Region4-v0": 0.86, "FactoryNav-Full-v0": 0.84}
-TABLE_METRICS = {"success_rate": "success rate", "spl": "SPL", "collision_rate": "collision rate"}
+TABLE_METRICS = metrics.TABLE_METRICS  # the metrics registered with a table (benchmark/metrics.py)
 SPLITS = {"heldout": "held-out targets", "train": "training targets"}
 
 

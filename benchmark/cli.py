@@ -491,8 +491,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="outputs/reproduce")
     s.add_argument("--quick", action="store_true", help="only the first episodes of each cell (CI)")
     s.add_argument("--ablations", action="store_true",
-                   help="also re-evaluate the ablation rows (paper-recipe distributed agent, global model); "
-                        "without it their shipped results files stand in the tables")
+                   help="also re-evaluate the other recipes' rows (the paper-faithful lstm_ppo), the other "
+                        "distributed agents and the global model; without it their shipped results files stand in "
+                        "the tables")
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--ray-address", default=None, help="shard the episodes over Ray: local, auto, or ray://host:port")

@@ -55,17 +55,21 @@ def shipped_regions(models_dir: Path) -> list[int]:
 
 
 def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, dict, list[str]]]:
-    """(results folder, agent, agent kwargs, tasks) for every shipped model to evaluate: each recipe's
-    region models, and the distributed agent on the strongest recipe whose four models all ship; with
-    `ablations`, also the other distributed agents and the equal-budget global model."""
-    plan, distributed = [], []
+    """(results folder, agent, agent kwargs, tasks) for every shipped model to evaluate.
+
+    The headline rows, always: the region models of the strongest recipe that ships (RECIPES is in
+    order of strength) and the distributed agent on the strongest recipe whose four models and
+    classifier ship. With `ablations` (they would push the main job past 15 minutes), also every
+    other recipe's models (the paper-faithful `lstm_ppo` row among them), the other distributed
+    agents and the equal-budget global model; without it those rows come from the shipped results."""
+    regional, distributed = [], []
     for folder, agent, models in RECIPES:
         regions = shipped_regions(models)
         if regions:
-            plan.append((folder, agent, {}, [ep.task_id_for_region(r) for r in regions]))
-        if len(regions) == 4 and (agent == "lstm_ppo" or (models / "region_classifier.pt").is_file()):
+            regional.append((folder, agent, {}, [ep.task_id_for_region(r) for r in regions]))
+        if len(regions) == len(fp.REGIONS) and (agent == "lstm_ppo" or (models / "region_classifier.pt").is_file()):
             distributed.append((f"distributed_{folder}", f"distributed_{agent}", {}, [ep.FULL_TASK_ID]))
-    plan += distributed[-1:] if not ablations else distributed
+    plan = (regional + distributed) if ablations else (regional[-1:] + distributed[-1:])
     if ablations and global_model.is_file():
         plan.append(("global_lstm_ppo", "lstm_ppo", {"checkpoint": str(global_model)}, [ep.FULL_TASK_ID]))
     return plan

@@ -22,9 +22,11 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
     from factorynav.leaderboard.reproduce import GLOBAL_MODEL, evaluation_plan, shipped_regions, RECIPES
 
     plan = evaluation_plan()
-    agents = {agent for _f, agent, _kw, _t in plan}
-    assert "lstm_ppo" in agents and any(a.startswith("distributed_") for a in agents)
-    rows = ["lstm_ppo", "distributed_lstm_ppo ‡", "oracle †", "paper (Table I)"]
+    agents = [agent for _f, agent, _kw, _t in plan]
+    strongest = [agent for _f, agent, models in RECIPES if shipped_regions(models)][-1]
+    assert agents[0] == strongest and len(agents) == 2 and agents[1].startswith("distributed_")
+    assert {a for _f, a, _kw, _t in evaluation_plan(ablations=True)} >= {"lstm_ppo", "lstm_dagger"}
+    rows = ["lstm_ppo", "distributed_lstm_ppo ‡", "oracle †", "paper (Table I)"]  # shipped rows stay
     rows += [agent for _f, agent, models in RECIPES if shipped_regions(models)]
     for row in rows:
         assert f"| {row} |" in table, table

@@ -346,7 +346,8 @@ def cmd_reproduce(args) -> None:
 
     if args.workers < 1:
         raise CliError(f"--workers must be at least 1, got {args.workers}")
-    report = reproduce(ReproduceConfig(out=args.out, quick=args.quick, ablations=args.ablations,
+    splits = ("heldout",) if args.splits == "heldout" else ("heldout", "train")
+    report = reproduce(ReproduceConfig(out=args.out, quick=args.quick, ablations=args.ablations, splits=splits,
                                        workers=args.workers, seed=args.seed,
                                        ray_address=args.ray_address, wandb_mode=args.wandb_mode,
                                        wandb_project=args.wandb_project, wandb_entity=args.wandb_entity,
@@ -494,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also re-evaluate the other recipes' rows (the paper-faithful lstm_ppo), the other "
                         "distributed agents and the global model; without it their shipped results files stand in "
                         "the tables")
+    s.add_argument("--splits", choices=["heldout", "both"], default="heldout",
+                   help="re-evaluate the held-out split (Table I; default) or both scored splits (twice the time); "
+                        "cells not re-evaluated come from the shipped results files")
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--ray-address", default=None, help="shard the episodes over Ray: local, auto, or ray://host:port")

@@ -41,6 +41,9 @@ class ReproduceConfig:
     out: str = "outputs/reproduce"
     quick: bool = False
     ablations: bool = False  # also re-evaluate the ablation rows (else their shipped results are used)
+    # Table I is held-out success: the main job re-evaluates that split; "train" too doubles its time,
+    # and without it the training-target tables use the shipped results of the same models
+    splits: tuple[str, ...] = ("heldout",)
     workers: int = 2
     seed: int = 0
     ray_address: str | None = None
@@ -170,9 +173,14 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     t0 = time.perf_counter()
     timings, new_files = {}, []
     plan = evaluation_plan(cfg.ablations)
+    bad = [s for s in cfg.splits if s not in ep.SCORED_SPLITS]
+    if bad or not cfg.splits:
+        raise ValueError(f"splits must be some of {list(ep.SCORED_SPLITS)}, got {list(cfg.splits)}")
+    evaluated = set()
     for folder, agent, kwargs, tasks in plan:
-        for split in ep.SCORED_SPLITS:
+        for split in cfg.splits:
             for task in tasks:
+                evaluated.add((folder, f"{task}-{split}-seed{cfg.seed}.jsonl"))
                 n = len(ep.episodes_for(task, split))
                 path = out / "results" / folder / f"{task}-{split}-seed{cfg.seed}.jsonl"
                 t = time.perf_counter()
@@ -183,10 +191,9 @@ def reproduce(cfg: ReproduceConfig) -> dict:
                 timings[f"{folder} {task} {split}"] = round(time.perf_counter() - t, 1)
                 new_files.append(path)
                 print(f"{folder:22s} {task:24s} {split:8s} {format_summary(summary)}", flush=True)
-    # rows not re-evaluated here come from the shipped results files
-    evaluated = {folder for folder, *_ in plan}
-    shipped = [p for d in sorted(SHIPPED_RESULTS.iterdir()) if d.is_dir() and d.name not in evaluated
-               for p in sorted(d.glob("*.jsonl"))] if SHIPPED_RESULTS.is_dir() else []
+    # cells not re-evaluated here come from the shipped results files
+    shipped = [p for d in sorted(SHIPPED_RESULTS.iterdir()) if d.is_dir()
+               for p in sorted(d.glob("*.jsonl")) if (d.name, p.name) not in evaluated] if SHIPPED_RESULTS.is_dir() else []
     built = tables.build(shipped + new_files, out, require_complete=not cfg.quick)
     # every shipped model's log, the global ablation's (if it ships) after the four regions
     model_dirs = sorted((p for p in GLOBAL_MODEL.parent.iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
@@ -225,7 +232,7 @@ def reproduce(cfg: ReproduceConfig) -> dict:
         figs = {Path(a).stem: a for a in artefacts if a.endswith(".png")}
         run_id = log_comparison(named, figs, project=cfg.wandb_project, entity=cfg.wandb_entity,
                                 mode=cfg.wandb_mode, directory=str(out))
-    report = dict(quick=cfg.quick, wall_s=round(time.perf_counter() - t0, 1), evaluation_s=timings,
+    report = dict(quick=cfg.quick, splits=list(cfg.splits), wall_s=round(time.perf_counter() - t0, 1), evaluation_s=timings,
                   artefacts=artefacts, wandb_run=run_id)
     (out / "reproduce.json").write_text(json.dumps(report, indent=1) + "\n")
     return report

@@ -31,8 +31,10 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
     for row in rows:
         assert f"| {row} |" in table, table
     report = json.loads((out / "reproduce.json").read_text())
-    # every (model, task) of the plan on the two scored splits
-    assert report["quick"] and len(report["evaluation_s"]) == 2 * sum(len(t) for *_x, t in plan)
+    # every (model, task) of the plan on the held-out split (Table I); the training split's cells are shipped
+    assert report["quick"] and report["splits"] == ["heldout"]
+    assert len(report["evaluation_s"]) == sum(len(t) for *_x, t in plan)
+    assert all(key.endswith(" heldout") for key in report["evaluation_s"])
     recipes = (out / "tables" / "recipes.md").read_text()
     for _f, agent, models in RECIPES:
         for r in shipped_regions(models):

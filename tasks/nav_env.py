@@ -53,7 +53,7 @@ from factorynav.tasks import observations as obs_lib
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks import robot as robot_lib
 from factorynav.tasks.lidar import DEFAULT_BEAMS, DEFAULT_RANGE_M, GridLidar
-from factorynav.tasks.observations import DEPTH_RANGE_M, DEPTH_SHAPE, RGB_SHAPE, target_polar
+from factorynav.tasks.observations import DEPTH_RANGE_M, RGB_SHAPE, target_polar
 from factorynav.tasks.occupancy import occupancy_for
 from factorynav.tasks.scene_builder import build_factory
 from factorynav.tasks.sim_access import sim_access_for

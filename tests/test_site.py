@@ -5,9 +5,9 @@ links lead to agent pages with the results headers, and a screenshot is taken.""
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 

@@ -23,7 +23,7 @@ def retrain_steps(run_root: str = "runs", parallel: int = 4, region_env_steps: i
         raise ValueError(f"parallel must be at least 1, got {parallel}")
     if region_env_steps <= 0:
         raise ValueError(f"region_env_steps must be positive, got {region_env_steps}")
-    from factorynav.baselines.distributed.agent import DEFAULT_CLASSIFIER
+    from factorynav.baselines.distributed.region_classifier import DEFAULT_CLASSIFIER
 
     root, py = Path(run_root), [sys.executable, "-m"]
     return [

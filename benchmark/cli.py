@@ -28,6 +28,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from factorynav import shipped
+
 
 class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
@@ -306,7 +308,7 @@ def cmd_verify(args) -> None:
         print(f"verification record: {write_record(report)} (the leaderboard marks this run verified)")
 
 
-SHIPPED_VIDEOS = Path("leaderboard/videos")
+SHIPPED_VIDEOS = shipped.LEADERBOARD / "videos"
 
 
 def cmd_leaderboard(args) -> None:
@@ -468,7 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("benchmark", help="evaluate an agent on every task and split into a results folder")
     s.add_argument("--tasks", default="all", help="comma-separated task ids, or all")
     s.add_argument("--splits", default="both", help="train, validation, heldout, a comma list, both (train and heldout: the scored splits) or all")
-    s.add_argument("--results-dir", default="outputs/results", help="where results files go (default: outputs/results; the shipped ones are in leaderboard/results)")
+    s.add_argument("--results-dir", default="outputs/results", help="where results files go (default: outputs/results; the shipped ones are in shipped/results)")
     _add_eval_args(s)
     s.set_defaults(func=cmd_benchmark)
 
@@ -518,11 +520,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_curves)
 
     s = sub.add_parser("leaderboard", help="rebuild the leaderboard page, tables, figures and site from results files")
-    s.add_argument("--results-dir", default="leaderboard/results")
+    s.add_argument("--results-dir", default=str(shipped.RESULTS))
     s.add_argument("--out", default="outputs/leaderboard",
-                   help="default outputs/leaderboard; maintainers regenerate the shipped page with --out leaderboard")
+                   help="default outputs/leaderboard; maintainers regenerate the shipped page with --out shipped/leaderboard")
     s.add_argument("--videos", nargs="*", default=None, metavar="MP4",
-                   help="episode videos to embed in the site (default: leaderboard/videos/*.mp4 when there are any; "
+                   help="episode videos to embed in the site (default: shipped/leaderboard/videos/*.mp4 when there are any; "
                         "make them with `factorynav evaluate --video 0,1 --video-dir DIR`)")
     _add_wandb_args(s)
     s.set_defaults(func=cmd_leaderboard)

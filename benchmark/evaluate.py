@@ -38,7 +38,7 @@ from factorynav.benchmark.agents import Agent, Localization, PrivilegedState, bu
 from factorynav.benchmark import results as results_io
 
 
-DEFAULT_RESULTS_DIR = "outputs/results"  # writers default to outputs/; the shipped results are data in leaderboard/results
+DEFAULT_RESULTS_DIR = "outputs/results"  # writers default to outputs/; the shipped results are data in shipped/results
 
 
 @dataclass

@@ -24,16 +24,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from factorynav import shipped
 from factorynav.tasks import episodes as ep
 from factorynav.tasks import factory_plan as fp
 
-SHIPPED_RESULTS = Path(__file__).parent / "results"
+SHIPPED_RESULTS = shipped.RESULTS
 SHIPPED_BASELINES = ("oracle", "expert", "reactive", "random")
-BASELINES_DIR = Path(__file__).resolve().parent.parent / "baselines"
-GLOBAL_MODEL = BASELINES_DIR / "lstm_ppo" / "models" / "global.pt"
+GLOBAL_MODEL = shipped.models("lstm_ppo") / "global.pt"
 # Each learned recipe: (results folder of its region agent, the agent, its shipped models' folder).
-RECIPES = (("lstm_ppo", "lstm_ppo", BASELINES_DIR / "lstm_ppo" / "models"),
-           ("lstm_dagger", "lstm_dagger", BASELINES_DIR / "dagger" / "models"))
+RECIPES = (("lstm_ppo", "lstm_ppo", shipped.models("lstm_ppo")),
+           ("lstm_dagger", "lstm_dagger", shipped.models("lstm_dagger")))
 
 
 @dataclass
@@ -61,8 +61,8 @@ def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) 
     """(results folder, agent, agent kwargs, tasks) for every shipped model to evaluate.
 
     The headline rows, always: the region models of the strongest recipe that ships (RECIPES is in
-    order of strength) and the distributed agent on the strongest recipe whose four models and
-    classifier ship. With `ablations` (they would push the main job past 15 minutes), also every
+    order of strength) and the distributed agent on the strongest recipe whose four models
+    ship. With `ablations` (they would push the main job past 15 minutes), also every
     other recipe's models (the paper-faithful `lstm_ppo` row among them), the other distributed
     agents and the equal-budget global model; without it those rows come from the shipped results."""
     regional, distributed = [], []
@@ -70,7 +70,7 @@ def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) 
         regions = shipped_regions(models)
         if regions:
             regional.append((folder, agent, {}, [ep.task_id_for_region(r) for r in regions]))
-        if len(regions) == len(fp.REGIONS) and (agent == "lstm_ppo" or (models / "region_classifier.pt").is_file()):
+        if len(regions) == len(fp.REGIONS):  # the region classifier is shared by every recipe
             distributed.append((f"distributed_{folder}", f"distributed_{agent}", {}, [ep.FULL_TASK_ID]))
     plan = (regional + distributed) if ablations else (regional[-1:] + distributed[-1:])
     if ablations and global_model.is_file():

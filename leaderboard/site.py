@@ -30,10 +30,10 @@ img { max-width: 100%; } code, pre { background: #f6f6f6; } pre { padding: 0.7em
 
 SUBMIT = """<h2 id="submit">How to submit</h2>
 <p>Evaluate your agent on every task and both scored splits (fixed episodes, deterministic for a seed),
-check the files, and open a pull request that adds them under <code>leaderboard/results/&lt;agent&gt;/</code>:</p>
-<pre>factorynav benchmark --agent my_pkg.my_module:MyAgent --workers 2 --results-dir leaderboard/results
-factorynav validate --complete leaderboard/results/my_pkg.my_module_MyAgent/*.jsonl
-factorynav verify leaderboard/results/my_pkg.my_module_MyAgent/FactoryNav-Region1-v0-heldout-seed0.jsonl
+check the files, and open a pull request that adds them under <code>shipped/results/&lt;agent&gt;/</code>:</p>
+<pre>factorynav benchmark --agent my_pkg.my_module:MyAgent --workers 2 --results-dir shipped/results
+factorynav validate --complete shipped/results/my_pkg.my_module_MyAgent/*.jsonl
+factorynav verify shipped/results/my_pkg.my_module_MyAgent/FactoryNav-Region1-v0-heldout-seed0.jsonl
 factorynav leaderboard      # rebuilds LEADERBOARD.md, the tables and this site</pre>
 <p>Validation re-derives every record from the task (success, arrival radius, step limit, SPL) and the
 shipped episodes (their hash, ids and geodesics); verification re-runs a sample of episodes with the

@@ -1,6 +1,6 @@
 """Verification by re-evaluation: a results file is believed only as far as its episodes repeat.
 
-    factorynav verify leaderboard/results/oracle/FactoryNav-Region1-v0-heldout-seed0.jsonl
+    factorynav verify shipped/results/oracle/FactoryNav-Region1-v0-heldout-seed0.jsonl
     factorynav verify FILE --episodes 25 --seed 3      # another seeded sample of 25
     factorynav verify FILE --all                       # every episode in the file
 

@@ -214,3 +214,57 @@ def test_replan_frames_is_an_agent_option(tmp_path):
            "prev_reward": np.zeros(1, np.float32)}
     agent.act(obs, Localization(pose=(-12.0, 12.0, 0.0), target=(5.0, 12.0)))
     assert agent.tracker.replan_frames == 4 and agent.tracker.route == [1, 2]
+
+
+def _coloured_frames(n, seed):
+    """Frames whose floor (the bottom rows) has the region's colour, the rest noise: a learnable toy."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    region = rng.integers(1, 5, n)
+    rgb = rng.integers(0, 256, (n, 48, 64, 3), dtype=np.uint8)
+    floor = np.array([[200, 60, 60], [60, 200, 60], [60, 60, 200], [200, 200, 60]], np.uint8)
+    rgb[:, 30:] = floor[region - 1][:, None, None]
+    depth = rng.uniform(0, 5, (n, 24, 32, 1)).astype(np.float16)
+    return dict(rgb=rgb, depth=depth, region=region, episode=np.zeros(n, int))
+
+
+def test_region_classifier_learns_keeps_the_best_validation_epoch_and_round_trips(tmp_path):
+    import numpy as np
+    import torch
+
+    from factorynav.baselines.distributed import region_classifier as rc
+
+    train, val = _coloured_frames(800, 0), _coloured_frames(200, 1)
+    clf, report = rc.fit(train, val, epochs=4, lr=3e-3, log=lambda _: None)
+    best = max(h["validation_accuracy"] for h in report["history"])
+    assert report["validation"]["accuracy"] == best > 0.9  # the kept epoch is the best one on validation
+    assert set(report["validation"]["per_region"]) == {"1", "2", "3", "4"}
+    path = tmp_path / "clf.pt"
+    rc.save(clf, report, path)
+    again = rc.load(path)
+    assert (again.recognise(val["rgb"], val["depth"]) == clf.recognise(val["rgb"], val["depth"])).all()
+    assert np.isin(again.recognise(val["rgb"][:5], val["depth"][:5]), [1, 2, 3, 4]).all()
+    # files that are not this version's classifier are refused with what to do
+    torch.save({"model": {}, "embed_dim": 3, "hidden": 2, "fingerprint": "x"}, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="is not a FactoryNav region classifier"):
+        rc.load(tmp_path / "old.pt")
+    torch.save({"format": rc.FORMAT, "version": 1, "model": {}}, tmp_path / "v1.pt")
+    with pytest.raises(ValueError, match="version 1 region classifier.*refit"):
+        rc.load(tmp_path / "v1.pt")
+    torch.save({"format": rc.FORMAT, "version": rc.VERSION, "model": {"x": torch.zeros(1)}, "hidden": 128,
+                "dropout": 0.2}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="do not fit the region classifier"):
+        rc.load(tmp_path / "bad.pt")
+
+
+def test_distributed_agent_recognises_with_the_classifier_it_is_given(tmp_path):
+    from factorynav.baselines.distributed import region_classifier as rc
+    from factorynav.baselines.distributed.agent import DistributedLSTMPPOAgent
+
+    frames = _coloured_frames(800, 2)
+    clf, report = rc.fit(frames, frames, epochs=4, lr=3e-3, log=lambda _: None)
+    rc.save(clf, report, tmp_path / "clf.pt")
+    agent = DistributedLSTMPPOAgent(models=str(_small_models(tmp_path / "m")), classifier=str(tmp_path / "clf.pt"))
+    got = [agent.recognise({"rgb": frames["rgb"][i], "depth": frames["depth"][i]}, (0.0, 0.0, 0.0)) for i in range(40)]
+    assert sum(g == r for g, r in zip(got, frames["region"][:40])) >= 36

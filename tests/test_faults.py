@@ -70,7 +70,7 @@ def test_pickle_payload_checkpoint_is_refused_and_never_runs(tmp_path):
     from factorynav.baselines.safe_load import CheckpointError
 
     path, marker = _evil_checkpoint(tmp_path)
-    for load in (load_checkpoint, lambda p: region_classifier.load(p, nets=None)):
+    for load in (load_checkpoint, lambda p: region_classifier.load(p)):
         with pytest.raises(CheckpointError) as e:
             load(path)
         msg = str(e.value)
@@ -200,7 +200,7 @@ def test_shipped_results_verify_on_a_sample():
     """One re-run episode of one shipped results file per agent (region 1 held-out where it has one)."""
     from factorynav.leaderboard.verify import verify_file
 
-    root = Path(__file__).resolve().parents[1] / "leaderboard" / "results"
+    root = Path(__file__).resolve().parents[1] / "shipped" / "results"
     picked = []
     for folder in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
         files = sorted(folder.glob("*.jsonl"))

@@ -1,8 +1,9 @@
 """The import contract: the folders are layers, and imports point one way.
 
-    tasks  <-  benchmark  <-  baselines  <-  leaderboard  <-  the command line (benchmark/cli.py)
+    shipped  <-  tasks  <-  benchmark  <-  baselines  <-  leaderboard  <-  the command line (benchmark/cli.py)
 
-tasks is the world and the envs; benchmark the protocol (agent API and registry, evaluator, metrics,
+shipped is the data (models, results, the generated page) and the one resolver that names where each
+lives; tasks is the world and the envs; benchmark the protocol (agent API and registry, evaluator, metrics,
 results format); baselines the agents and their training; leaderboard tables, figures, the page,
 verification and reproduction. Every import counts, also those inside functions and
 `importlib.import_module("...")` calls with a literal name.
@@ -14,8 +15,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYERS = {"tasks": 0, "benchmark": 1, "baselines": 2, "leaderboard": 3}
-TOP = {"factorynav.benchmark.cli": 4}  # the command line sits above every layer
+LAYERS = {"shipped": 0, "tasks": 1, "benchmark": 2, "baselines": 3, "leaderboard": 4}
+TOP = {"factorynav.benchmark.cli": 5}  # the command line sits above every layer
 
 
 def layer_of(module: str) -> int | None:
@@ -71,7 +72,8 @@ def test_the_checker_catches_hidden_and_dynamic_imports():
     hidden = "def f():\n    from factorynav.leaderboard import tables\n"
     dynamic = "import importlib\nimportlib.import_module('factorynav.baselines')\n"
     assert violations("factorynav.benchmark.evaluate", hidden) == [
-        "factorynav.benchmark.evaluate:2 imports factorynav.leaderboard (layer 3 above 1)"]
+        "factorynav.benchmark.evaluate:2 imports factorynav.leaderboard (layer 4 above 2)"]
+    assert violations("factorynav.shipped", "from factorynav.tasks import episodes\n")  # data imports nothing
     assert violations("factorynav.tasks.make", dynamic)
     assert not violations("factorynav.leaderboard.tables", hidden)  # same layer
     assert not violations("factorynav.benchmark.cli", dynamic)  # the command line may import anything

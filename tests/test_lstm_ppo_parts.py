@@ -245,3 +245,37 @@ def test_std_in_normalised_units_scales_with_the_action_range():
     assert torch.allclose(phys, torch.ones(1, 2)) and torch.allclose(norm, torch.tensor([[0.5, 1.5]]))
     with pytest.raises(ValueError, match="std_units"):
         NetConfig(std_units="metres")
+
+
+def test_critic_warmup_moves_only_the_value_head_then_the_policy_learns():
+    """Fine-tuning an imitation-learned model: the first `critic_warmup_updates` fit V alone."""
+    from factorynav.baselines.lstm_ppo.model import NetConfig
+    from factorynav.baselines.lstm_ppo.train import Rollout, TrainConfig, ppo_update
+
+    rng = np.random.default_rng(0)
+    T, N, L = 16, 2, 8
+    cfg = TrainConfig(num_steps=T, num_envs=N, seq_len=L, num_minibatches=2, update_epochs=2,
+                      critic_warmup_updates=1, net=NetConfig(rgb_embed=16, depth_embed=8, lstm_hidden=16))
+    torch.manual_seed(0)
+    net = LocalRegionNet(cfg.net)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    x = preprocess(_fake_obs(T, N, rng))
+    h0 = net.initial_state(N)
+    hidden = T, cfg.net.lstm_layers, N, cfg.net.lstm_hidden  # the state each step was acted from
+    with torch.no_grad():
+        feat, _ = net.unroll(x, torch.zeros(T, N, dtype=torch.bool), h0)
+        dist, value = net.heads(feat)
+        action = dist.sample()
+        ro = Rollout(obs=x, start=torch.zeros(T, N, dtype=torch.bool), h=torch.zeros(hidden), c=torch.zeros(hidden),
+                     action=action,
+                     logprob=dist.log_prob(action).sum(-1), value=value, reward=torch.randn(T, N),
+                     done=torch.zeros(T, N), valid=torch.ones(T, N), last_value=torch.zeros(N), env_time_s=0.0)
+    adv, ret = torch.randn(T, N), torch.randn(T, N) + 5.0
+    chunks = chunk_starts(T, N, L)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    ppo_update(net, opt, ro, adv, ret, chunks, np.random.default_rng(0), cfg, update_index=0)
+    moved = {k for k, v in net.state_dict().items() if not torch.equal(v, before[k])}
+    assert moved == {"value.weight", "value.bias"}
+    ppo_update(net, opt, ro, adv, ret, chunks, np.random.default_rng(0), cfg, update_index=1)
+    moved = {k for k, v in net.state_dict().items() if not torch.equal(v, before[k])}
+    assert {"mean.weight", "log_std"} <= moved and any(k.startswith("lstm.") for k in moved)

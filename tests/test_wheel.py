@@ -31,9 +31,9 @@ def test_wheel_installs_and_reproduces_from_its_own_files(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("factorynav-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for must in ("factorynav/tasks/data/robot/diff_drive.urdf", "factorynav/tasks/data/episodes_v2.json",
-                 "factorynav/baselines/lstm_ppo/models/region1.pt", "factorynav/baselines/dagger/models/region1.pt",
-                 "factorynav/baselines/distributed/models/region_classifier.pt",
-                 "factorynav/leaderboard/results/oracle/FactoryNav-Region1-v0-heldout-seed0.jsonl"):
+                 "factorynav/shipped/models/lstm_ppo/region1.pt", "factorynav/shipped/models/lstm_dagger/region1.pt",
+                 "factorynav/shipped/models/region_classifier.pt",
+                 "factorynav/shipped/results/oracle/FactoryNav-Region1-v0-heldout-seed0.jsonl"):
         assert must in names, f"{must} is missing from the wheel"
 
     # a fresh venv: the dependencies through a path file, the package only from the wheel

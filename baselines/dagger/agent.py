@@ -1,20 +1,19 @@
 """The agents that run the DAgger recipe's models: the same network and observation as `lstm_ppo`,
-other weights (`models/region<N>.pt`, see `models/README.md`).
+other weights (`shipped/models/lstm_dagger/region<N>.pt`, see its README.md).
 
 * `lstm_dagger`: on a region task, that region's shipped DAgger model (or any `checkpoint=PATH`);
-* `distributed_lstm_dagger` ‡: the paper's distributed agent driving the four DAgger models, with a
-  region classifier fitted on their embeddings (`models/region_classifier.pt`).
+* `distributed_lstm_dagger` ‡: the paper's distributed agent driving the four DAgger models, with the
+  shared region classifier (`shipped/models/region_classifier.pt`).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from factorynav.baselines.distributed.agent import DistributedLSTMPPOAgent
 from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
+from factorynav import shipped
 from factorynav.benchmark.agents import register_agent
 
-DAGGER_MODELS_DIR = Path(__file__).parent / "models"
+DAGGER_MODELS_DIR = shipped.models("lstm_dagger")
 
 
 @register_agent("lstm_dagger")
@@ -29,6 +28,5 @@ class LSTMDaggerAgent(LSTMPPOAgent):
 class DistributedLSTMDaggerAgent(DistributedLSTMPPOAgent):
     """The distributed agent (recognition, channel-graph route, hand-over) on the four DAgger region models."""
 
-    version = "1"
+    version = "2"  # 2: the shared CNN region classifier (1: an MLP on the DAgger models' embeddings)
     default_models = DAGGER_MODELS_DIR
-    default_classifier = DAGGER_MODELS_DIR / "region_classifier.pt"

@@ -1,7 +1,7 @@
 """`distributed_lstm_ppo`: navigation across the whole factory by handing over between region models.
 
 The paper's Section III-C / Fig. 3. Each step:
-1. recognise the region (the classifier on the local models' RGB-D embedding, or with
+1. recognise the region (the region classifier's CNN on the RGB-D frame, or with
    `region_source="true"` the region the robot really is in, for the ablation);
 2. the global step: the route over the channel graph from the current region to the target's;
 3. the current region's model drives to the next channel's sub-goal (1 m past the doorway), or to
@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from factorynav import shipped
 from factorynav.baselines.distributed.channel_graph import ChannelGraph
 from factorynav.baselines.lstm_ppo.agent import MODELS_DIR, load_network, policy_action
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, as_numpy_action, preprocess
@@ -36,7 +37,6 @@ from factorynav.benchmark.agents import Agent, AgentError, Localization, registe
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks.nav_env import ARRIVAL_RADIUS_M, RewardConfig
 
-DEFAULT_CLASSIFIER = Path(__file__).parent / "models" / "region_classifier.pt"
 REGION_SOURCES = ("classifier", "true")
 
 
@@ -118,10 +118,9 @@ class HandoverTracker:
 class DistributedLSTMPPOAgent(Agent):
     """One LSTM-PPO model per region, a channel-graph route between them, hand-over at the channels."""
 
-    version = "2"
+    version = "3"  # 3: the region classifier is its own CNN on the frame (2: an MLP on the models' embeddings)
     localized = True
-    default_models = MODELS_DIR  # region<N>.pt of a recipe; its region_classifier.pt beside the agent
-    default_classifier = DEFAULT_CLASSIFIER
+    default_models = MODELS_DIR  # region<N>.pt of a recipe; every recipe shares the region classifier
 
     def __init__(self, models: str | None = None, region_source: str = "classifier", classifier: str | None = None,
                  confirm_frames: int = 3, cooldown_steps: int = 15, near_channel_m: float = 3.0,
@@ -134,11 +133,12 @@ class DistributedLSTMPPOAgent(Agent):
         self.region_source = region_source
         self.classifier = None
         if region_source == "classifier":
+            # imported here, not above: `python -m ...region_classifier` must not find itself imported already
             from factorynav.baselines.distributed import region_classifier
 
-            path = Path(classifier) if classifier else self.default_classifier
+            path = Path(classifier) if classifier else shipped.REGION_CLASSIFIER
             try:
-                self.classifier = region_classifier.load(path, self.nets)
+                self.classifier = region_classifier.load(path)
             except (FileNotFoundError, ValueError) as e:
                 raise AgentError(f"{e} (or use region_source='true')") from None
         self._rng = torch.Generator() if sample else None  # one stream for all legs, seeded per episode
@@ -181,12 +181,7 @@ class DistributedLSTMPPOAgent(Agent):
     def recognise(self, obs: dict, pose) -> int:
         if self.region_source == "true":
             return fp.region_of(pose[0], pose[1]) or (self.tracker.region if self.tracker else 1)
-        from factorynav.baselines.distributed.region_classifier import frame_embedding
-
-        feat = frame_embedding(self.nets, obs["rgb"][None], obs["depth"][None])
-        with torch.no_grad():
-            logits = self.classifier((feat - self.classifier.mu) / self.classifier.sd)
-        return int(logits.argmax(-1)) + 1
+        return int(self.classifier.recognise(obs["rgb"][None], obs["depth"][None])[0])
 
     def _leg_target(self, obs: dict, pose) -> dict:
         """The observation the current region's model sees: the real target, or the channel sub-goal."""

@@ -1,51 +1,57 @@
-"""Region recognition from the local models' RGB-D embedding (the paper's Section III-C).
+"""Region recognition from the current RGB-D frame (the paper's Section III-C: "we use CNN to obtain
+the current state RGB-D image as the input and generate an embedded vector", from which the regions
+to travel are decided).
 
-Each frame is embedded by the CNNs of all four region models (frozen; their RGB and depth
-embeddings concatenated) and a small MLP says which region the robot is in. It is fitted on frames
-collected by driving the training episodes of the full-map task (the oracle drives, so the frames
-cover every region and every channel) and scored per region on frames of held-out episodes.
+The recogniser is its own CNN (the local models' RGB and depth branches, Fig. 1, with a
+classification head), trained on frames the oracle sees while it drives the *training* episodes of
+every task (the full map's episodes cross every channel; the region tasks' cover each region's
+interior). The epoch kept is the one with the best accuracy on frames of the full map's
+*validation* episodes; the held-out split is never looked at. It depends on no region model, so
+every distributed agent shares it and a retrained region model does not invalidate it.
 
-    python -m factorynav.baselines.distributed.region_classifier collect --out runs/frames
-    python -m factorynav.baselines.distributed.region_classifier fit --frames runs/frames \\
-        --out baselines/distributed/models/region_classifier.pt
+    python -m factorynav.baselines.distributed.region_classifier collect --out runs/frames   # ~10 min
+    python -m factorynav.baselines.distributed.region_classifier fit --frames runs/frames   # ~10 min
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
+from factorynav import shipped
+from factorynav.tasks import episodes as ep
 from factorynav.tasks import factory_plan as fp
+from factorynav.tasks.nav_env import DEPTH_RANGE_M
 
 REGIONS = tuple(r.index for r in fp.REGIONS)  # the factory plan's regions, in order
+DEFAULT_CLASSIFIER = shipped.REGION_CLASSIFIER
+FORMAT, VERSION = "factorynav-region-classifier", 2  # version 1 was an MLP on the region models' embeddings
 
 
-def collect_frames(split: str, episodes: int, every: int = 4, task: str = "FactoryNav-Full-v0") -> dict:
-    """(rgb, depth, region) of every `every`-th step while the oracle drives the first `episodes`."""
+def collect_frames(task: str, split: str, episodes: int, every: int) -> dict:
+    """(rgb, depth, region, episode) of every `every`-th step while the oracle drives the first `episodes`."""
     from factorynav.baselines.oracle import OracleAgent
     from factorynav.benchmark.evaluate import privileged_state
-    from factorynav.tasks import factory_plan as fp
     from factorynav.tasks import make_env
 
     env = make_env(task, split=split)
     agent = OracleAgent()
     rgb, depth, region, episode = [], [], [], []
     try:
-        for i in range(episodes):
+        for i in range(min(episodes, len(env.unwrapped.episodes))):
             obs, _ = env.reset(seed=i, options={"episode_index": i})
             agent.reset(seed=i)
             for t in range(env.unwrapped.task.max_episode_steps):
                 if t % every == 0:
                     x, y, _ = env.unwrapped.robot_pose[0].tolist()
                     rgb.append(obs["rgb"])
-                    depth.append(obs["depth"])
+                    depth.append(obs["depth"].astype(np.float16))
                     region.append(fp.region_of(x, y) or 0)
                     episode.append(i)
                 obs, _, term, trunc, _ = env.step(agent.act(obs, privileged_state(env.unwrapped)))
@@ -56,83 +62,112 @@ def collect_frames(split: str, episodes: int, every: int = 4, task: str = "Facto
     return dict(rgb=np.stack(rgb), depth=np.stack(depth), region=np.asarray(region), episode=np.asarray(episode))
 
 
+def frame_tensors(rgb, depth) -> tuple[torch.Tensor, torch.Tensor]:
+    """Batched uint8 RGB (B, 48, 64, 3) and depth in metres (B, 24, 32, 1) -> the nets' scaled inputs."""
+    rgb = torch.as_tensor(np.asarray(rgb)).float().div(255.0).movedim(-1, -3)
+    depth = torch.as_tensor(np.asarray(depth, np.float32)).div(DEPTH_RANGE_M).movedim(-1, -3)
+    return rgb, depth
+
+
 class RegionClassifier(nn.Module):
-    def __init__(self, embed_dim: int, hidden: int = 64):
+    """RGB-D frame -> one logit per region. The CNN branches are Fig. 1's, sized for the same inputs."""
+
+    def __init__(self, hidden: int = 128, dropout: float = 0.2):
         super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(embed_dim, hidden), nn.ReLU(), nn.Linear(hidden, len(REGIONS)))
+        self.hidden, self.dropout = hidden, dropout
+        self.rgb = nn.Sequential(
+            nn.Conv2d(3, 16, 5, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=2), nn.ReLU(), nn.Flatten())
+        self.depth = nn.Sequential(
+            nn.Conv2d(1, 16, 3, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(), nn.Flatten())
+        self.head = nn.Sequential(nn.Linear(32 * 4 * 6 + 32 * 5 * 7, hidden), nn.ReLU(), nn.Dropout(dropout),
+                                  nn.Linear(hidden, len(REGIONS)))
 
-    def forward(self, feat: torch.Tensor) -> torch.Tensor:
-        return self.mlp(feat)
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        return self.head(torch.cat([self.rgb(rgb), self.depth(depth)], -1))
 
-
-def frame_embedding(nets: dict[int, LocalRegionNet], rgb, depth) -> torch.Tensor:
-    """(B, E) features: every region model's RGB and depth CNN embeddings, side by side."""
-    n = len(rgb)
-    x = preprocess({"rgb": rgb, "depth": depth, "target": np.zeros((n, 2), np.float32),
-                    "prev_velocity": np.zeros((n, 2), np.float32), "prev_reward": np.zeros((n, 1), np.float32)})
-    with torch.no_grad():
-        return torch.cat([torch.cat([nets[r].rgb(x["rgb"]), nets[r].depth(x["depth"])], -1) for r in REGIONS], -1)
-
-
-def model_fingerprint(nets: dict[int, LocalRegionNet]) -> str:
-    h = hashlib.sha256()
-    for r in REGIONS:
-        for v in nets[r].state_dict().values():
-            h.update(v.numpy().tobytes())
-    return h.hexdigest()[:16]
+    def recognise(self, rgb, depth) -> np.ndarray:
+        """Region index (1-based, the factory plan's) of each frame of a batch."""
+        with torch.no_grad():
+            return np.asarray(REGIONS)[self(*frame_tensors(rgb, depth)).argmax(-1).numpy()]
 
 
-def fit(nets, train: dict, test: dict, epochs: int = 40, seed: int = 0) -> tuple[RegionClassifier, dict]:
+def accuracy_report(clf: RegionClassifier, frames: dict) -> dict:
+    frames = {k: v[frames["region"] > 0] for k, v in frames.items()}  # doorway frames belong to no region
+    pred = np.concatenate([clf.recognise(frames["rgb"][i:i + 1024], frames["depth"][i:i + 1024])
+                           for i in range(0, len(frames["rgb"]), 1024)])
+    y = frames["region"]
+    return {"frames": int(len(y)), "accuracy": round(float((pred == y).mean()), 4),
+            "per_region": {str(r): round(float((pred[y == r] == r).mean()), 4) for r in REGIONS if (y == r).any()}}
+
+
+def fit(train: dict, validation: dict, epochs: int = 12, seed: int = 0, batch: int = 128, lr: float = 1e-3,
+        log=print) -> tuple[RegionClassifier, dict]:
+    """Cross-entropy with mirrored frames as augmentation (a mirrored room is the same region); keeps
+    the epoch whose validation accuracy is best."""
     torch.manual_seed(seed)
-    feats = {k: torch.cat([frame_embedding(nets, d["rgb"][i:i + 512], d["depth"][i:i + 512])
-                           for i in range(0, len(d["rgb"]), 512)]) for k, d in (("train", train), ("test", test))}
-    labels = {k: torch.as_tensor(d["region"] - 1) for k, d in (("train", train), ("test", test))}
-    keep = {k: labels[k] >= 0 for k in labels}  # frames outside every region (none expected) are dropped
-    xf, yf = feats["train"][keep["train"]], labels["train"][keep["train"]]
-    mu, sd = xf.mean(0), xf.std(0) + 1e-6
-    clf = RegionClassifier(xf.shape[1])
-    clf.register_buffer("mu", mu)
-    clf.register_buffer("sd", sd)
-    opt = torch.optim.Adam(clf.parameters(), lr=1e-3, weight_decay=1e-4)
+    keep = train["region"] > 0  # frames outside every region (inside a doorway's wall line) teach nothing
+    rgb, depth = frame_tensors(train["rgb"][keep], train["depth"][keep])
+    labels = torch.as_tensor(train["region"][keep] - 1)
+    clf = RegionClassifier()
+    opt = torch.optim.Adam(clf.parameters(), lr=lr, weight_decay=1e-5)
     gen = torch.Generator().manual_seed(seed)
-    for _ in range(epochs):
-        for idx in torch.randperm(len(xf), generator=gen).split(256):
-            loss = nn.functional.cross_entropy(clf((xf[idx] - mu) / sd), yf[idx])
+    best, best_state, history = -1.0, None, []
+    for epoch in range(1, epochs + 1):
+        t0 = time.time()
+        clf.train()
+        for idx in torch.randperm(len(labels), generator=gen).split(batch):
+            r, d = rgb[idx], depth[idx]
+            flip = torch.rand(len(idx), generator=gen) < 0.5
+            r = torch.where(flip[:, None, None, None], r.flip(-1), r)
+            d = torch.where(flip[:, None, None, None], d.flip(-1), d)
+            loss = nn.functional.cross_entropy(clf(r, d), labels[idx])
             opt.zero_grad()
             loss.backward()
             opt.step()
-    report = {}
-    for k in ("train", "test"):
-        with torch.no_grad():
-            pred = clf((feats[k][keep[k]] - mu) / sd).argmax(-1)
-        y = labels[k][keep[k]]
-        report[k] = {"frames": int(len(y)), "accuracy": round(float((pred == y).float().mean()), 4),
-                     "per_region": {str(r): round(float((pred[y == r - 1] == r - 1).float().mean()), 4)
-                                    for r in REGIONS if (y == r - 1).any()}}
+        clf.eval()
+        val = accuracy_report(clf, validation)
+        history.append({"epoch": epoch, "loss": round(loss.item(), 4), "validation_accuracy": val["accuracy"],
+                        "seconds": round(time.time() - t0, 1)})
+        log(json.dumps(history[-1]))
+        if val["accuracy"] > best:
+            best, best_state = val["accuracy"], {k: v.clone() for k, v in clf.state_dict().items()}
+    clf.load_state_dict(best_state)
+    clf.eval()
+    report = {"train": accuracy_report(clf, train),
+              "validation": accuracy_report(clf, validation), "history": history,
+              "kept_epoch": max(history, key=lambda h: h["validation_accuracy"])["epoch"]}
     return clf, report
 
 
-def save(clf: RegionClassifier, nets, report: dict, path: Path) -> None:
+def save(clf: RegionClassifier, report: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": clf.state_dict(), "embed_dim": clf.mlp[0].in_features, "hidden": clf.mlp[0].out_features,
-                "fingerprint": model_fingerprint(nets), "report": report}, path)
-    path.with_suffix(".json").write_text(json.dumps({"fingerprint": model_fingerprint(nets), **report}, indent=1) + "\n")
+    torch.save({"format": FORMAT, "version": VERSION, "model": clf.state_dict(),
+                "hidden": clf.hidden, "dropout": clf.dropout, "report": report}, path)
+    path.with_suffix(".json").write_text(json.dumps({"format": FORMAT, "version": VERSION, **report}, indent=1) + "\n")
 
 
-def load(path: Path, nets) -> RegionClassifier:
+def load(path: Path) -> RegionClassifier:
     from factorynav.baselines.safe_load import load_data
 
     ck = load_data(path, "region classifier")  # data, never code: a pickle with code in it is refused
-    if not isinstance(ck, dict) or not {"model", "fingerprint", "embed_dim", "hidden"} <= set(ck):
-        raise ValueError(f"{path} is not a FactoryNav region classifier (it needs model, fingerprint, embed_dim, hidden)")
-    if ck["fingerprint"] != model_fingerprint(nets):
-        raise ValueError(f"{path} was fitted on other region models (fingerprint {ck['fingerprint']}, these "
-                         f"{model_fingerprint(nets)}): refit it with `region_classifier fit`")
-    clf = RegionClassifier(ck["embed_dim"], ck["hidden"])
-    clf.register_buffer("mu", torch.zeros(ck["embed_dim"]))
-    clf.register_buffer("sd", torch.ones(ck["embed_dim"]))
-    clf.load_state_dict(ck["model"])
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a FactoryNav region classifier (format {FORMAT!r} expected)")
+    if ck.get("version") != VERSION:
+        raise ValueError(f"{path} is a version {ck.get('version')} region classifier; this code reads version "
+                         f"{VERSION}: refit it with `python -m factorynav.baselines.distributed.region_classifier fit`")
+    clf = RegionClassifier(ck["hidden"], ck["dropout"])
+    try:
+        clf.load_state_dict(ck["model"])
+    except (RuntimeError, TypeError) as e:
+        raise ValueError(f"{path}: the weights do not fit the region classifier ({str(e).splitlines()[0]})") from None
     return clf.eval()
+
+
+def collect_plan(train_episodes: int, validation_episodes: int) -> dict[str, list[tuple[str, int, int]]]:
+    """split -> (task, episodes, every) : every task's training episodes, the full map's validation ones."""
+    train = [(ep.FULL_TASK_ID, train_episodes, 3)] + [(ep.task_id_for_region(r), train_episodes, 4) for r in REGIONS]
+    return {"train": train, "validation": [(ep.FULL_TASK_ID, validation_episodes, 4)]}
 
 
 def main(argv=None) -> None:
@@ -140,28 +175,28 @@ def main(argv=None) -> None:
     sub = p.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("collect")
     c.add_argument("--out", default="runs/frames")
-    c.add_argument("--train-episodes", type=int, default=40)
-    c.add_argument("--test-episodes", type=int, default=20)
+    c.add_argument("--train-episodes", type=int, default=100, help="per task (all five tasks' training split)")
+    c.add_argument("--validation-episodes", type=int, default=100, help="of the full map's validation split")
     f = sub.add_parser("fit")
     f.add_argument("--frames", default="runs/frames")
-    f.add_argument("--models", default=None, help="folder with region<N>.pt (default: the shipped models)")
-    f.add_argument("--out", default=None)
+    f.add_argument("--epochs", type=int, default=12)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--out", default=str(DEFAULT_CLASSIFIER))
     args = p.parse_args(argv)
+    torch.set_num_threads(1)
     if args.cmd == "collect":
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        for split, n in (("train", args.train_episodes), ("validation", args.test_episodes)):
-            np.savez_compressed(out / f"{split}.npz", **collect_frames(split, n))
-            print(f"{split}: {n} episodes -> {out / f'{split}.npz'}", flush=True)
+        for split, jobs in collect_plan(args.train_episodes, args.validation_episodes).items():
+            parts = [collect_frames(task, split, n, every) for task, n, every in jobs]
+            frames = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
+            np.savez_compressed(out / f"{split}.npz", **frames)
+            print(f"{split}: {len(frames['region'])} frames -> {out / f'{split}.npz'}", flush=True)
     else:
-        from factorynav.baselines.distributed.agent import DEFAULT_CLASSIFIER, load_region_models
-
-        nets = load_region_models(args.models)
         frames = {k: dict(np.load(Path(args.frames) / f"{k}.npz")) for k in ("train", "validation")}
-        clf, report = fit(nets, frames["train"], frames["validation"])
-        out = Path(args.out) if args.out else DEFAULT_CLASSIFIER
-        save(clf, nets, report, out)
-        print(json.dumps(report, indent=1))
+        clf, report = fit(frames["train"], frames["validation"], epochs=args.epochs, seed=args.seed)
+        save(clf, report, Path(args.out))
+        print(json.dumps({k: report[k] for k in ("train", "validation", "kept_epoch")}, indent=1))
 
 
 if __name__ == "__main__":

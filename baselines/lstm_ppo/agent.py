@@ -12,10 +12,11 @@ from pathlib import Path
 
 import torch
 
+from factorynav import shipped
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, as_numpy_action, preprocess
 from factorynav.benchmark.agents import Agent, AgentError, register_agent
 
-MODELS_DIR = Path(__file__).parent / "models"
+MODELS_DIR = shipped.models("lstm_ppo")
 
 
 def shipped_checkpoint(region: int, models_dir: Path = MODELS_DIR) -> Path:

@@ -73,6 +73,10 @@ class TrainConfig:
     channel_curriculum: bool = True
     channel_share: float = 0.25  # of sampled training episodes that are channel jobs (curriculum.py)
     init_from: str | None = None  # start from another run's weights (e.g. region 1's best.pt); not its optimizer
+    # Fine-tuning an imitation-learned model (init_from a DAgger model): its critic and log-std were
+    # never trained, so first fit the value head alone on frozen features, and set the std explicitly.
+    critic_warmup_updates: int = 0  # updates that train only the value head; the policy does not move
+    fine_tune_log_std: float | None = None  # after init_from, the policy's log-std (None: keep the loaded one)
     run_dir: str = "runs/lstm_ppo"
     wandb_mode: str = "offline"
     net: NetConfig = field(default_factory=NetConfig)
@@ -269,15 +273,19 @@ def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", s
 
 
 def ppo_update(net, opt, ro: Rollout, adv: torch.Tensor, ret: torch.Tensor, chunks, rng: np.random.Generator,
-               cfg: "TrainConfig") -> np.ndarray:
+               cfg: "TrainConfig", update_index: int = 10**9) -> np.ndarray:
     """`update_epochs` passes over sequence-chunk minibatches; returns the mean policy loss, value
-    loss, entropy, approx. KL and clip fraction over the valid steps."""
+    loss, entropy, approx. KL and clip fraction over the valid steps. Update `update_index` (0-based)
+    below `cfg.critic_warmup_updates` trains the value head only."""
     stats, L = [], cfg.seq_len
+    critic_only = update_index < cfg.critic_warmup_updates
     for _epoch in range(cfg.update_epochs):
         for mb in minibatches(chunks, cfg.num_minibatches, rng):
             feat, _ = net.unroll({k: gather(v, mb, L) for k, v in ro.obs.items()}, gather(ro.start, mb, L),
                                  gather_state(ro.h, ro.c, mb))
             dist, value = net.heads(feat)
+            if critic_only:  # the value head on detached features: no gradient reaches the policy
+                value = net.value(feat.detach()).squeeze(-1)
             logp = dist.log_prob(gather(ro.action, mb, L)).sum(-1)
             m = gather(ro.valid, mb, L)
             a = gather(adv, mb, L)
@@ -289,7 +297,8 @@ def ppo_update(net, opt, ro: Rollout, adv: torch.Tensor, ret: torch.Tensor, chun
             v_loss = 0.5 * (value - gather(ret, mb, L)) ** 2
             ent = dist.entropy().sum(-1)
             denom = m.sum().clamp(min=1)
-            loss = ((pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent) * m).sum() / denom
+            per_step = cfg.vf_coef * v_loss if critic_only else pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+            loss = (per_step * m).sum() / denom
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
@@ -327,8 +336,11 @@ def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
             raise ValueError(f"--init-from {cfg.init_from} has network {init['config']['net']}, "
                              f"this run {dataclasses.asdict(cfg.net)}")
         net.load_state_dict(init["model"])
-        print(f"initialised from {cfg.init_from} ({init['config']['task']}, {init['state']['global_step']} env steps)",
-              flush=True)
+        if cfg.fine_tune_log_std is not None:
+            with torch.no_grad():
+                net.log_std.fill_(cfg.fine_tune_log_std)
+        steps = init.get("state", {}).get("global_step", init.get("state", {}).get("env_steps", "?"))  # PPO / DAgger
+        print(f"initialised from {cfg.init_from} ({init['config']['task']}, {steps} env steps)", flush=True)
     return state, rng, resumed_rng, sampler_state
 
 
@@ -383,7 +395,7 @@ def train(cfg: TrainConfig) -> dict:
             adv, ret = compute_gae(ro.reward, ro.value, ro.done, ro.last_value, cfg.gamma, cfg.gae_lambda)
             # 3. the PPO update
             t_learn = time.perf_counter()
-            pg_l, v_l, ent_v, kl_v, clip_v = ppo_update(net, opt, ro, adv, ret, chunks, rng, cfg)
+            pg_l, v_l, ent_v, kl_v, clip_v = ppo_update(net, opt, ro, adv, ret, chunks, rng, cfg, state["update"])
             state["update"] += 1
             dt = time.perf_counter() - t_update
             state["wall_s"] += dt
@@ -499,7 +511,7 @@ def _flag(text: str) -> bool:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    hints = {"max_episode_steps": int}
+    hints = {"max_episode_steps": int, "fine_tune_log_std": float}
     for f in dataclasses.fields(TrainConfig):
         if f.name == "net":
             continue

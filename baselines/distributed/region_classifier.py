@@ -25,6 +25,8 @@ import torch
 from torch import nn
 
 from factorynav import shipped
+from factorynav.baselines.lstm_ppo.model import (DEPTH_CNN_FEATURES, RGB_CNN_FEATURES, depth_cnn_layers,
+                                                 rgb_cnn_layers)
 from factorynav.tasks import episodes as ep
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks.nav_env import DEPTH_RANGE_M
@@ -70,18 +72,15 @@ def frame_tensors(rgb, depth) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class RegionClassifier(nn.Module):
-    """RGB-D frame -> one logit per region. The CNN branches are Fig. 1's, sized for the same inputs."""
+    """RGB-D frame -> one logit per region: Fig. 1's CNN branches (its own weights) and a small head."""
 
     def __init__(self, hidden: int = 128, dropout: float = 0.2):
         super().__init__()
         self.hidden, self.dropout = hidden, dropout
-        self.rgb = nn.Sequential(
-            nn.Conv2d(3, 16, 5, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(),
-            nn.Conv2d(32, 32, 3, stride=2), nn.ReLU(), nn.Flatten())
-        self.depth = nn.Sequential(
-            nn.Conv2d(1, 16, 3, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(), nn.Flatten())
-        self.head = nn.Sequential(nn.Linear(32 * 4 * 6 + 32 * 5 * 7, hidden), nn.ReLU(), nn.Dropout(dropout),
-                                  nn.Linear(hidden, len(REGIONS)))
+        self.rgb = nn.Sequential(*rgb_cnn_layers())
+        self.depth = nn.Sequential(*depth_cnn_layers())
+        self.head = nn.Sequential(nn.Linear(RGB_CNN_FEATURES + DEPTH_CNN_FEATURES, hidden), nn.ReLU(),
+                                  nn.Dropout(dropout), nn.Linear(hidden, len(REGIONS)))
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([self.rgb(rgb), self.depth(depth)], -1))

@@ -52,16 +52,25 @@ def preprocess(obs: dict, device=None) -> dict:
     return {"rgb": rgb, "depth": depth, "vec": vec}
 
 
+RGB_CNN_FEATURES, DEPTH_CNN_FEATURES = 32 * 4 * 6, 32 * 5 * 7  # flattened outputs for 48x64 RGB, 24x32 depth
+
+
+def rgb_cnn_layers() -> list[nn.Module]:
+    """Fig. 1's RGB convolutions, up to the flattened features (the region classifier uses them too)."""
+    return [nn.Conv2d(3, 16, 5, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=2), nn.ReLU(), nn.Flatten()]
+
+
+def depth_cnn_layers() -> list[nn.Module]:
+    return [nn.Conv2d(1, 16, 3, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(), nn.Flatten()]
+
+
 class LocalRegionNet(nn.Module):
     def __init__(self, cfg: NetConfig = NetConfig()):
         super().__init__()
         self.cfg = cfg
-        self.rgb = nn.Sequential(
-            nn.Conv2d(3, 16, 5, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(),
-            nn.Conv2d(32, 32, 3, stride=2), nn.ReLU(), nn.Flatten(), nn.Linear(32 * 4 * 6, cfg.rgb_embed), nn.ReLU())
-        self.depth = nn.Sequential(
-            nn.Conv2d(1, 16, 3, stride=2), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(), nn.Flatten(),
-            nn.Linear(32 * 5 * 7, cfg.depth_embed), nn.ReLU())
+        self.rgb = nn.Sequential(*rgb_cnn_layers(), nn.Linear(RGB_CNN_FEATURES, cfg.rgb_embed), nn.ReLU())
+        self.depth = nn.Sequential(*depth_cnn_layers(), nn.Linear(DEPTH_CNN_FEATURES, cfg.depth_embed), nn.ReLU())
         self.lstm = nn.LSTM(cfg.rgb_embed + cfg.depth_embed + VECTOR_DIM, cfg.lstm_hidden, cfg.lstm_layers)
         self.mean = nn.Linear(cfg.lstm_hidden, 2)
         self.value = nn.Linear(cfg.lstm_hidden, 1)

@@ -155,14 +155,16 @@ def _parse_int_list(text: str | None, what: str) -> list[int]:
 def cmd_agents(args) -> None:
     from factorynav.benchmark.agents import list_agents, resolve_agent
 
-    for e in list_agents():
+    entries = list_agents()
+    width = max([24] + [len(e.name) for e in entries])
+    for e in entries:
         try:
             cls = resolve_agent(e.name)
             flags = " (privileged)" if cls.privileged else " (localized)" if cls.localized else ""
             doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
-            print(f"  {e.name:24s} v{cls.version:6s} {e.source:22s}{flags} {doc}")
+            print(f"  {e.name:{width}s} v{cls.version:6s} {e.source:22s}{flags} {doc}")
         except Exception as err:  # a broken plug-in is listed with its error, not hidden
-            print(f"  {e.name:24s} {'':7s} {e.source:22s} cannot be loaded: {err}")
+            print(f"  {e.name:{width}s} {'':7s} {e.source:22s} cannot be loaded: {err}")
 
 
 def _writable_dir(d: Path, flag: str, target: Path | None = None) -> None:

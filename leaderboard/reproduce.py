@@ -33,7 +33,8 @@ SHIPPED_BASELINES = ("oracle", "expert", "reactive", "random")
 GLOBAL_MODEL = shipped.models("lstm_ppo") / "global.pt"
 # Each learned recipe: (results folder of its region agent, the agent, its shipped models' folder).
 RECIPES = (("lstm_ppo", "lstm_ppo", shipped.models("lstm_ppo")),
-           ("lstm_dagger", "lstm_dagger", shipped.models("lstm_dagger")))
+           ("lstm_dagger", "lstm_dagger", shipped.models("lstm_dagger")),
+           ("lstm_dagger_ppo", "lstm_dagger_ppo", shipped.models("lstm_dagger_ppo")))
 
 
 @dataclass
@@ -60,9 +61,8 @@ def shipped_regions(models_dir: Path) -> list[int]:
 def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, dict, list[str]]]:
     """(results folder, agent, agent kwargs, tasks) for every shipped model to evaluate.
 
-    The headline rows, always: the region models of the strongest recipe that ships (RECIPES is in
-    order of strength) and the distributed agent on the strongest recipe whose four models
-    ship. With `ablations` (they would push the main job past 15 minutes), also every
+    The headline rows, always: the region models and the distributed agent of the strongest recipe
+    whose four region models ship (RECIPES is in order of strength). With `ablations` (they would push the main job past 15 minutes), also every
     other recipe's models (the paper-faithful `lstm_ppo` row among them), the other distributed
     agents and the equal-budget global model; without it those rows come from the shipped results."""
     regional, distributed = [], []
@@ -72,7 +72,8 @@ def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) 
             regional.append((folder, agent, {}, [ep.task_id_for_region(r) for r in regions]))
         if len(regions) == len(fp.REGIONS):  # the region classifier is shared by every recipe
             distributed.append((f"distributed_{folder}", f"distributed_{agent}", {}, [ep.FULL_TASK_ID]))
-    plan = (regional + distributed) if ablations else (regional[-1:] + distributed[-1:])
+    complete = [row for row in regional if len(row[3]) == len(fp.REGIONS)]
+    plan = (regional + distributed) if ablations else (complete[-1:] + distributed[-1:])
     if ablations and global_model.is_file():
         plan.append(("global_lstm_ppo", "lstm_ppo", {"checkpoint": str(global_model)}, [ep.FULL_TASK_ID]))
     return plan
@@ -81,7 +82,7 @@ def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) 
 def recipe_table(runs: dict) -> tuple[list[str], list[list[str]]]:
     """Recipe x region: held-out success and SPL, and what the models cost (env steps, expert labels,
     wall time), from the shipped models' meta.json and the results."""
-    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps, cumulative_wall_s
+    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps, cumulative_wall_s, lineage
     from factorynav.benchmark import metrics
 
     rows = []
@@ -95,7 +96,7 @@ def recipe_table(runs: dict) -> tuple[list[str], list[list[str]]]:
                          "—" if not recs else f"{metrics.spl(recs):.3f}",
                          "—" if not recs else f"{100 * metrics.collision_rate(recs):.1f} %",
                          "—" if meta is None else f"{cumulative_env_steps(meta):,}",
-                         "—" if meta is None else f"{meta.get('expert_labels_total', 0):,}",
+                         "—" if meta is None else f"{sum(m.get('expert_labels_total', 0) for m in lineage(meta)):,}",
                          "—" if meta is None else f"{cumulative_wall_s(meta) / 60:.0f} min"])
     head = ["recipe", "region", "held-out success", "held-out SPL", "collisions", "env steps", "expert labels",
             "training wall time"]

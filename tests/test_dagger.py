@@ -174,3 +174,32 @@ def test_log_is_cut_back_to_the_checkpoint(tmp_path):
 
     assert truncate_log(log, 2, key="round") == 2  # round 3 and the torn line
     assert [json.loads(x)["round"] for x in log.read_text().splitlines()] == [1, 2]
+
+
+def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its_lineage(tmp_path, capsys):
+    from factorynav import shipped
+    from factorynav.baselines.dagger import fine_tune
+    from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
+    from factorynav.baselines.lstm_ppo.train import TrainConfig, load_checkpoint, train
+
+    tiny = dict(num_steps=16, seq_len=8, num_minibatches=2, update_epochs=1, eval_every=2, eval_episodes=1,
+                max_episode_steps=40, critic_warmup_updates=1, total_env_steps=64, min_env_steps=0)
+    cfg = fine_tune.run_config(2, tmp_path / "ft", **tiny)
+    parent = tmp_path / "ft" / "region2" / "parent.pt"
+    assert cfg["init_from"] == str(parent) and cfg["fine_tune_log_std"] == fine_tune.FINE_TUNE["fine_tune_log_std"]
+    assert parent.read_bytes() == (shipped.models("lstm_dagger") / "region2.pt").read_bytes()
+    mtime = parent.stat().st_mtime_ns
+    fine_tune.run_config(2, tmp_path / "ft", **tiny)  # a second call (a resumed run) keeps the parent it started from
+    assert parent.stat().st_mtime_ns == mtime
+    state = train(TrainConfig(**cfg))
+    first = load_checkpoint(tmp_path / "ft" / "region2" / "best.pt")
+    assert float(first["model"]["log_std"][0]) == pytest.approx(-1.6, abs=0.05)  # set, then barely moved
+    meta = fine_tune.ship(2, tmp_path / "ft", out_dir=tmp_path / "models")
+    dagger_meta = json.loads((shipped.models("lstm_dagger") / "region2" / "meta.json").read_text())
+    assert meta["parent"] == dagger_meta and meta["env_steps_cumulative"] == dagger_meta["env_steps_total"] + state["global_step"]
+    readme = (tmp_path / "models" / "README.md").read_text()
+    assert f"| {dagger_meta['env_steps_total']:,} | {state['global_step']:,} |" in readme and dagger_meta["command"] in readme
+    agent = LSTMPPOAgent(checkpoint=str(tmp_path / "models" / "region2.pt"))
+    assert agent.checkpoint_hash
+    assert fine_tune.main(["--regions", "9", "--ship-only"]) == 2
+    assert "unknown regions [9]" in capsys.readouterr().err

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import torch
 
+from factorynav import shipped
 from factorynav.benchmark.evaluate import EvalConfig, EvaluationError, evaluate
 from factorynav.benchmark import results as rio
 from factorynav.leaderboard import tables
@@ -200,7 +201,7 @@ def test_shipped_results_verify_on_a_sample():
     """One re-run episode of one shipped results file per agent (region 1 held-out where it has one)."""
     from factorynav.leaderboard.verify import verify_file
 
-    root = Path(__file__).resolve().parents[1] / "shipped" / "results"
+    root = shipped.RESULTS
     picked = []
     for folder in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
         files = sorted(folder.glob("*.jsonl"))

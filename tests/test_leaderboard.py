@@ -12,7 +12,6 @@ from factorynav.benchmark import results as rio
 from factorynav.leaderboard import tables
 from factorynav.tasks import episodes as ep
 
-REPO = Path(__file__).resolve().parents[1]
 SUCCESSES = {"alpha": {"FactoryNav-Region1-v0": 90, "FactoryNav-Region2-v0": 80, "FactoryNav-Region3-v0": 70,
                        "FactoryNav-Region4-v0": 60, "FactoryNav-Full-v0": 50},
              "beta": {t: 100 for t in tables.PAPER_SUCCESS}}
@@ -136,12 +135,14 @@ def test_cli_validate(results_dir, tmp_path):
 
 
 def test_shipped_leaderboard_is_generated_from_the_shipped_results(tmp_path):
-    files = sorted((REPO / "leaderboard" / "results").rglob("*.jsonl"))
+    from factorynav import shipped
+
+    files = sorted(shipped.RESULTS.rglob("*.jsonl"))
     assert len(files) >= 20, "the shipped results files are missing"  # a missing board must fail, not skip
     tables.build(files, tmp_path)
-    assert (tmp_path / "LEADERBOARD.md").read_text() == (REPO / "leaderboard" / "LEADERBOARD.md").read_text()
+    assert (tmp_path / "LEADERBOARD.md").read_text() == (shipped.LEADERBOARD / "LEADERBOARD.md").read_text()
     for f in (tmp_path / "tables").iterdir():
-        assert f.read_text() == (REPO / "leaderboard" / "tables" / f.name).read_text(), f.name
+        assert f.read_text() == (shipped.LEADERBOARD / "tables" / f.name).read_text(), f.name
 
 
 def test_leaderboard_cli_logs_the_same_tables_to_a_wandb_comparison_run(results_dir, tmp_path):

@@ -23,7 +23,7 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
 
     plan = evaluation_plan()
     agents = [agent for _f, agent, _kw, _t in plan]
-    strongest = [agent for _f, agent, models in RECIPES if shipped_regions(models)][-1]
+    strongest = [agent for _f, agent, models in RECIPES if len(shipped_regions(models)) == 4][-1]
     assert agents[0] == strongest and len(agents) == 2 and agents[1].startswith("distributed_")
     assert {a for _f, a, _kw, _t in evaluation_plan(ablations=True)} >= {"lstm_ppo", "lstm_dagger"}
     rows = ["lstm_ppo", "distributed_lstm_ppo ‡", "oracle †", "paper (Table I)"]  # shipped rows stay

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from factorynav import shipped
 from factorynav.leaderboard import tables
 from factorynav.leaderboard.site import build_site, slug
 
@@ -86,7 +87,7 @@ def test_agent_link_opens_its_page_with_the_headers(site, browser, tmp_path):
 
 
 def test_leaderboard_command_writes_the_site(results_dir, tmp_path):  # noqa: F811
-    shipped_videos = sorted((Path(__file__).resolve().parents[1] / "shipped" / "leaderboard" / "videos").glob("*.mp4"))
+    shipped_videos = sorted((shipped.LEADERBOARD / "videos").glob("*.mp4"))
     assert shipped_videos, "the shipped site embeds a few episode videos"
     cmd = [sys.executable, "-m", "factorynav.benchmark.cli", "leaderboard", "--results-dir", str(results_dir),
            "--out", str(tmp_path / "lb"), "--wandb-mode", "disabled", "--videos"]

@@ -3,7 +3,9 @@ other weights (`shipped/models/lstm_dagger/region<N>.pt`, see its README.md).
 
 * `lstm_dagger`: on a region task, that region's shipped DAgger model (or any `checkpoint=PATH`);
 * `distributed_lstm_dagger` ‡: the paper's distributed agent driving the four DAgger models, with the
-  shared region classifier (`shipped/models/region_classifier.pt`).
+  shared region classifier (`shipped/models/region_classifier.pt`);
+* `lstm_dagger_ppo` and `distributed_lstm_dagger_ppo` ‡: the same on the DAgger models fine-tuned by
+  PPO with the environment's reward (`fine_tune.py`, `shipped/models/lstm_dagger_ppo/`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from factorynav import shipped
 from factorynav.benchmark.agents import register_agent
 
 DAGGER_MODELS_DIR = shipped.models("lstm_dagger")
+FINE_TUNED_MODELS_DIR = shipped.models("lstm_dagger_ppo")
 
 
 @register_agent("lstm_dagger")
@@ -30,3 +33,19 @@ class DistributedLSTMDaggerAgent(DistributedLSTMPPOAgent):
 
     version = "2"  # 2: the shared CNN region classifier (1: an MLP on the DAgger models' embeddings)
     default_models = DAGGER_MODELS_DIR
+
+
+@register_agent("lstm_dagger_ppo")
+class LSTMDaggerPPOAgent(LSTMPPOAgent):
+    """The DAgger model of a region fine-tuned by PPO with the environment's reward (eq. 2)."""
+
+    version = "1"
+    models_dir = FINE_TUNED_MODELS_DIR
+
+
+@register_agent("distributed_lstm_dagger_ppo")
+class DistributedLSTMDaggerPPOAgent(DistributedLSTMPPOAgent):
+    """The distributed agent on the four fine-tuned DAgger region models."""
+
+    version = "1"
+    default_models = FINE_TUNED_MODELS_DIR

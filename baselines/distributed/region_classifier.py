@@ -26,10 +26,9 @@ from torch import nn
 
 from factorynav import shipped
 from factorynav.baselines.lstm_ppo.model import (DEPTH_CNN_FEATURES, RGB_CNN_FEATURES, depth_cnn_layers,
-                                                 rgb_cnn_layers)
+                                                 rgb_cnn_layers, scale_frames)
 from factorynav.tasks import episodes as ep
 from factorynav.tasks import factory_plan as fp
-from factorynav.tasks.nav_env import DEPTH_RANGE_M
 
 REGIONS = tuple(r.index for r in fp.REGIONS)  # the factory plan's regions, in order
 DEFAULT_CLASSIFIER = shipped.REGION_CLASSIFIER
@@ -66,9 +65,7 @@ def collect_frames(task: str, split: str, episodes: int, every: int) -> dict:
 
 def frame_tensors(rgb, depth) -> tuple[torch.Tensor, torch.Tensor]:
     """Batched uint8 RGB (B, 48, 64, 3) and depth in metres (B, 24, 32, 1) -> the nets' scaled inputs."""
-    rgb = torch.as_tensor(np.asarray(rgb)).float().div(255.0).movedim(-1, -3)
-    depth = torch.as_tensor(np.asarray(depth, np.float32)).div(DEPTH_RANGE_M).movedim(-1, -3)
-    return rgb, depth
+    return scale_frames(torch.as_tensor(np.asarray(rgb)), torch.as_tensor(np.asarray(depth)))
 
 
 class RegionClassifier(nn.Module):

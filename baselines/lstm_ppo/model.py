@@ -40,11 +40,15 @@ class NetConfig:
             raise ValueError(f"std_units must be 'physical' or 'normalised', got {self.std_units!r}")
 
 
+def scale_frames(rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Channels-last uint8 RGB and depth in metres -> channels-first [0, 1] inputs of the CNNs."""
+    return rgb.float().div(255.0).movedim(-1, -3), depth.float().div(DEPTH_RANGE_M).movedim(-1, -3)
+
+
 def preprocess(obs: dict, device=None) -> dict:
     """Batched observation dict (numpy or torch, leading batch dims) -> float tensors for the net."""
     t = {k: torch.as_tensor(v, device=device) for k, v in obs.items()}
-    rgb = t["rgb"].float().div(255.0).movedim(-1, -3)
-    depth = t["depth"].float().div(DEPTH_RANGE_M).movedim(-1, -3)
+    rgb, depth = scale_frames(t["rgb"], t["depth"])
     dist, bearing = t["target"][..., 0].float(), t["target"][..., 1].float()
     high = torch.as_tensor(ACTION_HIGH, device=rgb.device)
     vec = torch.cat([torch.stack([dist / 10.0, torch.sin(bearing), torch.cos(bearing)], -1),

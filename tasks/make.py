@@ -129,18 +129,24 @@ def make_env(task_id: str, split: str = "train", max_episode_steps: int | None =
 
 
 def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend: str = "physx_cpu",
-                 **kwargs):
+                 env_wrapper=None, **kwargs):
     """`num_envs` parallel envs: worker processes on the CPU, or one batched GPU scene.
 
     CPU: an `InlineVectorEnv` of `make_env`s, env 0 in this process and the others in worker
-    processes (call it under `if __name__ == "__main__":`).
+    processes (call it under `if __name__ == "__main__":`). `env_wrapper` (CPU only, picklable,
+    e.g. a class or a `functools.partial` of one) wraps each `make_env` env, such as a trainer's
+    reward shaping.
     GPU (`sim_backend="physx_cuda"`): ManiSkill's vector env over one batched scene.
     Both give the paper's flat observation.
     """
     check_task_id(task_id)
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    if env_wrapper is not None and not callable(env_wrapper):
+        raise ValueError(f"env_wrapper must be a callable that wraps a gymnasium env, got {env_wrapper!r}")
     if sim_backend in ("physx_cuda", "gpu", "cuda"):
+        if env_wrapper is not None:
+            raise ValueError("env_wrapper wraps the CPU backend's one-env envs; with physx_cuda wrap the vector env")
         from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
 
         env = gym.make(task_id, split=split, num_envs=num_envs, sim_backend="physx_cuda", **kwargs)
@@ -149,12 +155,17 @@ def make_vec_env(task_id: str, num_envs: int, split: str = "train", sim_backend:
         raise ValueError(f"unknown sim_backend {sim_backend!r}; accepted: 'physx_cpu', 'physx_cuda'")
     from factorynav.tasks.vector import InlineVectorEnv
 
-    fns = [partial(make_env, task_id, split=split, **kwargs)]
-    fns += [partial(_worker_env, task_id, split, kwargs) for _ in range(num_envs - 1)]
+    fns = [partial(_wrapped_env, task_id, split, kwargs, env_wrapper)]
+    fns += [partial(_worker_env, task_id, split, kwargs, env_wrapper) for _ in range(num_envs - 1)]
     return InlineVectorEnv(fns)
 
 
-def _worker_env(task_id: str, split: str, kwargs: dict) -> gym.Env:
+def _wrapped_env(task_id: str, split: str, kwargs: dict, env_wrapper) -> gym.Env:
+    env = make_env(task_id, split=split, **kwargs)
+    return env if env_wrapper is None else env_wrapper(env)
+
+
+def _worker_env(task_id: str, split: str, kwargs: dict, env_wrapper) -> gym.Env:
     # One process per core: intra-op threads in each worker would only fight over the cores.
     torch.set_num_threads(1)
-    return make_env(task_id, split=split, **kwargs)
+    return _wrapped_env(task_id, split, kwargs, env_wrapper)

@@ -279,3 +279,57 @@ def test_critic_warmup_moves_only_the_value_head_then_the_policy_learns():
     ppo_update(net, opt, ro, adv, ret, chunks, np.random.default_rng(0), cfg, update_index=1)
     moved = {k for k, v in net.state_dict().items() if not torch.equal(v, before[k])}
     assert {"mean.weight", "log_std"} <= moved and any(k.startswith("lstm.") for k in moved)
+
+
+def test_geodesic_shaping_telescopes_and_leaves_the_observation_alone():
+    """With gamma = 1 the added terms sum to Phi(end) - Phi(start) (0 at a terminal state), the
+    geodesic is never shorter than the straight line, and the shaped env's observations (R(t-1)
+    included) are the plain env's, step for step."""
+    import math
+
+    from factorynav.baselines.lstm_ppo.shaping import GeodesicShaping
+    from factorynav.tasks import make_env
+
+    shaped, plain = GeodesicShaping(make_env("FactoryNav-Region1-v0"), gamma=1.0), make_env("FactoryNav-Region1-v0")
+    o1, i1 = shaped.reset(seed=0, options={"episode_index": 3})
+    o2, _ = plain.reset(seed=0, options={"episode_index": 3})
+    assert i1["eq2_reward"] == 0.0
+    phi0, added, rng = shaped._phi, 0.0, np.random.default_rng(0)
+    assert phi0 < 0  # this episode's target is behind an obstacle: the geodesic is longer
+    for _ in range(300):
+        a = np.array([0.6, rng.uniform(-0.5, 0.5)], np.float32)
+        o1, r1, term, trunc, info = shaped.step(a)
+        o2, r2, *_ = plain.step(a)
+        assert info["eq2_reward"] == pytest.approx(r2) and all(np.array_equal(o1[k], o2[k]) for k in o1)
+        added += r1 - info["eq2_reward"]
+        base = shaped.unwrapped
+        x, y = base.robot_pose[0, :2].tolist()
+        tx, ty = shaped._target()
+        assert shaped._field(x, y) >= math.hypot(tx - x, ty - y) - 0.15  # one grid cell of slack
+        if term or trunc:
+            break
+    assert added == pytest.approx((0.0 if term else shaped._phi) - phi0, abs=1e-6)
+    assert abs(added) > 0.1  # the shaping did something
+    with pytest.raises(ValueError, match="gamma"):
+        GeodesicShaping(plain, gamma=0.0)
+    shaped.close()
+    plain.close()
+
+
+def test_make_vec_env_wraps_every_env_and_refuses_a_non_callable():
+    from functools import partial
+
+    from factorynav.baselines.lstm_ppo.shaping import GeodesicShaping
+    from factorynav.tasks import make_vec_env
+
+    with pytest.raises(ValueError, match="env_wrapper"):
+        make_vec_env("FactoryNav-Region1-v0", 2, env_wrapper="shaping")
+    envs = make_vec_env("FactoryNav-Region1-v0", 2, env_wrapper=partial(GeodesicShaping, gamma=0.99))
+    try:
+        envs.reset(seed=0, options=[{"episode_index": 3}, {"episode_index": 3}])
+        _, reward, _, _, info = envs.step(np.array([[0.5, 0.3], [0.5, 0.3]], np.float32))
+        assert info["_eq2_reward"].all()  # the worker's env is wrapped too
+        assert np.allclose(info["eq2_reward"][0], info["eq2_reward"][1])
+        assert not np.allclose(reward, info["eq2_reward"])
+    finally:
+        envs.close()

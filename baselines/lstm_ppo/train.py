@@ -31,6 +31,7 @@ import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,7 @@ from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, preprocess
 from factorynav.baselines.lstm_ppo.recurrent_batches import (chunk_starts, compute_gae, gather, gather_state,
                                                    minibatches)
+from factorynav.baselines.lstm_ppo.shaping import GeodesicShaping
 from factorynav.benchmark.evaluate import run_episode  # imported up front: a long run must not pick up edits
 
 
@@ -59,6 +61,9 @@ class TrainConfig:
     clip_coef: float = 0.2
     ent_coef: float = 0.0
     bootstrap_truncation: bool = True  # a time-limit cut is not a terminal state: add gamma * V(s_T) (Pardo et al. 2018)
+    # training reward only: eq. (2) plus gamma*Phi(s') - Phi(s), Phi = c_r (d_euclid - d_geodesic)
+    # (shaping.py); the observation's R(t-1) and the logged returns stay eq. (2)
+    geodesic_shaping: bool = False
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     reward_scale: float = 0.1
@@ -245,7 +250,7 @@ def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", s
                      ("reward", torch.as_tensor(reward * cfg.reward_scale * valid, dtype=torch.float32)),
                      ("done", torch.as_tensor(done)), ("valid", torch.as_tensor(valid))):
             buf[k].append(v)
-        run.ep_return += reward * valid
+        run.ep_return += info.get("eq2_reward", reward) * valid  # the environment's return, not the shaped one
         for n in np.nonzero(done & valid)[0]:
             run.recent.append(bool(info["success"][n]))
             state["history"].append(dict(step=state["global_step"], success=bool(info["success"][n]),
@@ -362,7 +367,8 @@ def train(cfg: TrainConfig) -> dict:
                                                     indent=1))
 
     env_kw = dict(max_episode_steps=cfg.max_episode_steps, episodes_path=_training_episodes(cfg, run_dir))
-    envs = make_vec_env(cfg.task, cfg.num_envs, split="train", **env_kw)
+    shaping = partial(GeodesicShaping, gamma=cfg.gamma) if cfg.geodesic_shaping else None
+    envs = make_vec_env(cfg.task, cfg.num_envs, split="train", env_wrapper=shaping, **env_kw)
     eval_env = make_env(cfg.task, split="validation", **env_kw)
     n_train = len(episode_data.episodes_for(cfg.task, "train", env_kw["episodes_path"] or episode_data.DEFAULT_EPISODES_PATH))
     if sampler_state is not None:
@@ -518,8 +524,15 @@ def main(argv=None) -> None:
         default = f.default
         kind = hints.get(f.name) or (str if default is None else _flag if isinstance(default, bool) else type(default))
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
-    args = p.parse_args(argv)
-    train(TrainConfig(**vars(args)))
+    for f in dataclasses.fields(NetConfig):  # the network's options as --net-<name>
+        p.add_argument("--net-" + f.name.replace("_", "-"), dest="net_" + f.name, type=type(f.default),
+                       default=f.default, metavar=type(f.default).__name__.upper())
+    args = vars(p.parse_args(argv))
+    try:
+        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in dataclasses.fields(NetConfig)})
+    except ValueError as e:
+        p.error(str(e))
+    train(TrainConfig(**args, net=net))
 
 
 if __name__ == "__main__":

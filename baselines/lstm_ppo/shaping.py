@@ -1,0 +1,91 @@
+"""Geodesic potential shaping: a training reward that sees round obstacles, optimum unchanged.
+
+Eq. (2)'s progress term c_r·(d(t-1) − d(t)) pays for Euclidean progress. Behind an obstacle every
+way round first moves away from the target, so a policy that maximises it learns to wait there (the
+world-v1 region 1 model timed out in a third of its held-out episodes, a median 4.3 m from the
+target). Adding F = γ·Φ(s') − Φ(s) with
+
+    Φ(s) = c_r · (d_euclid(s) − d_geodesic(s)),   Φ(terminal) = 0,
+
+turns the progress term, summed with F, into geodesic progress, and by Ng, Harada & Russell (1999)
+leaves the optimal policy of the MDP unchanged. The map is used only here, to compute the training
+reward; the policy's observation is untouched, and R(t-1) in it stays the environment's eq. (2)
+value. `info["eq2_reward"]` keeps the unshaped reward of each step.
+
+d_geodesic is the 8-connected grid distance over the robot's free space (`OccupancyMap.distance_field`),
+one Dijkstra per target, cached; a pose inside the inflated margin of an obstacle reads the field
+at its nearest reachable cell.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+
+import gymnasium as gym
+import numpy as np
+from scipy import ndimage
+
+
+class GeodesicField:
+    """Grid-path distance (m) from every cell to one target; unreachable cells borrow their nearest
+    reachable cell's value."""
+
+    def __init__(self, occupancy, target):
+        self.occ = occupancy
+        dist = occupancy.distance_field(target)
+        finite = np.isfinite(dist)
+        if not finite.any():
+            raise ValueError(f"target {tuple(target)} lies in no free space: no geodesic distance to it")
+        _, (rr, cc) = ndimage.distance_transform_edt(~finite, return_indices=True)
+        self.dist = dist[rr, cc]
+
+    def __call__(self, x: float, y: float) -> float:
+        return float(self.dist[self.occ.grid.cell_of(x, y)])
+
+
+class GeodesicShaping(gym.Wrapper):
+    """Adds γ·Φ(s') − Φ(s) to a one-env FactoryNav env's reward (module docstring)."""
+
+    def __init__(self, env: gym.Env, gamma: float, cache_size: int = 128):
+        super().__init__(env)
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
+        self.gamma = float(gamma)
+        self._fields: OrderedDict[tuple[float, float], GeodesicField] = OrderedDict()
+        self._cache_size = cache_size
+        self._field, self._phi = None, 0.0
+
+    def _target(self) -> tuple[float, float]:
+        t = self.env.unwrapped.target_xy[0]
+        return (round(float(t[0]), 3), round(float(t[1]), 3))
+
+    def _field_for(self, target) -> GeodesicField:
+        f = self._fields.get(target)
+        if f is None:
+            f = self._fields[target] = GeodesicField(self.env.unwrapped.occupancy, target)
+            if len(self._fields) > self._cache_size:
+                self._fields.popitem(last=False)
+        else:
+            self._fields.move_to_end(target)
+        return f
+
+    def potential(self) -> float:
+        base = self.env.unwrapped
+        x, y = base.robot_pose[0, :2].tolist()
+        tx, ty = self._target()
+        return base.reward_config.c_r * (math.hypot(tx - x, ty - y) - self._field(x, y))
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._field = self._field_for(self._target())
+        self._phi = self.potential()
+        return obs, dict(info, eq2_reward=0.0)  # the same info keys on every step of a vector env
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        phi_next = 0.0 if terminated else self.potential()
+        info = dict(info, eq2_reward=reward)
+        shaped = float(reward) + self.gamma * phi_next - self._phi
+        self._phi = phi_next
+        return obs, shaped, terminated, truncated, info

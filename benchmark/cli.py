@@ -10,7 +10,7 @@
     factorynav evaluate --agent A --task T   evaluate one agent on one task and split (resumable)
     factorynav benchmark --agent A           evaluate on all five tasks and both splits
     factorynav validate FILE...              check results files against the schema, episodes and task
-    factorynav verify FILE                   re-run a sample of a results file's episodes and compare
+    factorynav verify FILE...                re-run a sample (or --all) of results files' episodes and compare
     factorynav reproduce                     the main job: Table I and every artefact from the shipped models
     factorynav retrain --dry-run             every learned model from scratch (four resumable steps)
     factorynav curves RUN...                 training curves (cf. Fig. 5 and 6) of training runs
@@ -286,7 +286,8 @@ def cmd_validate(args) -> None:
 
 
 def cmd_verify(args) -> None:
-    from factorynav.leaderboard.verify import verify_file
+    from factorynav.benchmark.results import ResultsError
+    from factorynav.leaderboard.verify import VerifyError, verification_of, verify_file, write_record
 
     if not args.all and args.episodes < 1:
         raise CliError(f"--episodes must be at least 1, got {args.episodes}")
@@ -295,19 +296,35 @@ def cmd_verify(args) -> None:
         print(f"  {'ok' if check.ok else 'MISMATCH':9s} {check.episode_id} (episode {check.episode_index})"
               + ("" if check.ok else ": " + "; ".join(check.diffs)), flush=True)
 
-    print(f"verifying {args.file}: re-running "
-          + ("every episode" if args.all else f"a sample of {args.episodes} episodes (sample seed {args.seed})"), flush=True)
-    report = verify_file(args.file, episodes=None if args.all else args.episodes, seed=args.seed,
-                         time_limit_s=_time_limit(args.episode_time_limit), on_episode=show)
-    n, bad = len(report.checks), len(report.mismatches)
-    if bad:
-        raise CliError(f"{bad} of {n} re-run episodes differ from {args.file}: not verified")
-    print(f"verified: {n} of {report.episodes_in_file} episodes re-run by {report.agent} on "
-          f"{report.task}/{report.split} match the file")
-    if args.record:
-        from factorynav.leaderboard.verify import write_record
-
-        print(f"verification record: {write_record(report)} (the leaderboard marks this run verified)")
+    failed = []
+    for path in args.files:
+        done = verification_of(path) if args.skip_verified else None
+        if done and (not args.all or len(done["episodes_verified"]) == done["episodes_in_file"]):
+            print(f"skipped {path}: its verification record covers {len(done['episodes_verified'])} of "
+                  f"{done['episodes_in_file']} episodes of these bytes", flush=True)
+            continue
+        print(f"verifying {path}: re-running "
+              + ("every episode" if args.all else f"a sample of {args.episodes} episodes (sample seed {args.seed})"),
+              flush=True)
+        try:
+            report = verify_file(path, episodes=None if args.all else args.episodes, seed=args.seed,
+                                 time_limit_s=_time_limit(args.episode_time_limit), on_episode=show)
+        except (VerifyError, ResultsError, OSError) as e:
+            print(f"cannot verify {path}: {e}", file=sys.stderr, flush=True)
+            failed.append(path)
+            continue
+        n, bad = len(report.checks), len(report.mismatches)
+        if bad:
+            print(f"{bad} of {n} re-run episodes differ from {path}: not verified", file=sys.stderr, flush=True)
+            failed.append(path)
+            continue
+        print(f"verified: {n} of {report.episodes_in_file} episodes re-run by {report.agent} on "
+              f"{report.task}/{report.split} match the file", flush=True)
+        if args.record:  # written per file, so an interrupted run over many files keeps what it finished
+            print(f"verification record: {write_record(report)} (the leaderboard marks this run verified)", flush=True)
+    if failed:
+        which = failed[0] if len(args.files) == 1 else ", ".join(failed)
+        raise CliError(f"{len(failed)} of {len(args.files)} results files not verified: {which}")
 
 
 SHIPPED_VIDEOS = shipped.LEADERBOARD / "videos"
@@ -482,13 +499,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_validate)
 
     s = sub.add_parser("verify", help="re-run the agent of a results file on a sample of its episodes and compare")
-    s.add_argument("file")
+    s.add_argument("files", nargs="+", metavar="FILE")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--episodes", type=int, default=10, help="how many of the file's episodes (default 10)")
     g.add_argument("--all", action="store_true", help="every episode in the file")
     s.add_argument("--seed", type=int, default=0, help="seed of the sample (the evaluation seed is the file's own)")
     s.add_argument("--record", action="store_true",
                    help="on success, write FILE's verification record beside it (<name>.verified.json)")
+    s.add_argument("--skip-verified", action="store_true",
+                   help="skip files whose verification record already covers these bytes (with --all: every "
+                        "episode), so a long run over many files resumes where it stopped")
     _add_time_limit_arg(s)
     s.set_defaults(func=cmd_verify)
 

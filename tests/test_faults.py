@@ -208,8 +208,7 @@ def test_shipped_results_verify_on_a_sample():
         preferred = [f for f in files if f.name.startswith("FactoryNav-Region1-v0-heldout")]
         if files:
             picked.append((preferred or files)[0])
-    if not picked:
-        pytest.skip("no shipped results")
+    assert picked, f"no shipped results under {root}: the shipped leaderboard has nothing to stand on"
     for f in picked:
         report = verify_file(f, episodes=1, seed=0)
         assert report.ok, (f, [c.diffs for c in report.checks])
@@ -410,7 +409,7 @@ def test_bad_reset_options_reward_config_and_actions(make_shared_env):
         make_env("FactoryNav-Region1-v0", reward_config=[1, 2])
 
 
-def test_a_verification_record_marks_the_run_verified_for_those_bytes_only(tmp_path):
+def test_a_verification_record_marks_the_run_verified_for_those_bytes_only(tmp_path, capsys):
     """`verify --record` writes a record the leaderboard shows; a changed file loses its mark."""
     from factorynav.benchmark.cli import main
     from factorynav.leaderboard import tables
@@ -422,6 +421,13 @@ def test_a_verification_record_marks_the_run_verified_for_those_bytes_only(tmp_p
     assert verification_of(res) is None
     assert main(["verify", str(res), "--episodes", "2", "--record"]) == 0
     rec = verification_of(res)
+    # several files at once; --skip-verified passes over the recorded one, a missing one is named
+    missing = tmp_path / "nothing.jsonl"
+    capsys.readouterr()
+    assert main(["verify", str(res), str(missing), "--episodes", "2", "--skip-verified"]) == 2
+    out, err = capsys.readouterr()
+    assert f"skipped {res}" in out and f"1 of 2 results files not verified: {missing}" in err, (out, err)
+    assert verification_of(res) == rec
     assert rec and sorted(rec["episodes_verified"]) == [0, 1] and record_path(res).is_file()
     built = tables.build([res], tmp_path / "board", require_complete=False)
     assert "✓ 2 episodes" in (tmp_path / "board" / "LEADERBOARD.md").read_text()

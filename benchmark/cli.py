@@ -392,9 +392,20 @@ def cmd_retrain(args) -> None:
 def cmd_curves(args) -> None:
     from factorynav.leaderboard.figures import read_training_log, training_curves
 
-    logs = {Path(d).name: read_training_log(Path(d)) for d in args.runs}
+    logs = {label: read_training_log(Path(d)) for label, d in zip(run_labels(args.runs), args.runs)}
     for p in training_curves(logs, Path(args.out)):
         print(p)
+
+
+def run_labels(runs: list[str]) -> list[str]:
+    """Curve labels for run folders: the folder name, with as many parent folders as it takes to
+    tell runs apart (runs/ppo/region1 and shipped/models/lstm_ppo/region1 must not share a curve)."""
+    parts = [Path(r).resolve().parts for r in runs]
+    for depth in range(1, max(len(p) for p in parts) + 1):
+        labels = ["/".join(p[-depth:]) for p in parts]
+        if len(set(labels)) == len(labels):
+            return labels
+    raise CliError(f"the same run folder is given twice: {runs}")
 
 
 def _add_eval_args(s) -> None:

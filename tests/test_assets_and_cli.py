@@ -81,3 +81,13 @@ def test_cli_docstring_lists_every_command():
     commands = cli.build_parser()._subparsers._group_actions[0].choices
     for name in commands:
         assert f"factorynav {name}" in cli.__doc__, name
+
+
+def test_curve_labels_tell_runs_with_the_same_folder_name_apart(tmp_path):
+    from factorynav.benchmark.cli import CliError, run_labels
+
+    a, b, c = tmp_path / "ppo" / "region1", tmp_path / "models" / "lstm_ppo" / "region1", tmp_path / "ppo" / "region2"
+    assert run_labels([str(a), str(c)]) == ["region1", "region2"]
+    assert run_labels([str(a), str(b)]) == ["ppo/region1", "lstm_ppo/region1"]
+    with pytest.raises(CliError, match="twice"):
+        run_labels([str(a), str(a)])

@@ -12,6 +12,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+CHECK_LABELS = {"validation": "validation targets", "heldout": "held-out targets"}
+
+
 def read_training_log(model_dir: Path) -> dict:
     """Per-episode history and held-out evaluations of a shipped model's folder (episodes.jsonl and
     meta.json) or of a training run folder (its last.pt), for curves of a run still going."""
@@ -20,13 +23,15 @@ def read_training_log(model_dir: Path) -> dict:
         from factorynav.baselines.lstm_ppo.train import load_checkpoint
 
         state = load_checkpoint(model_dir / "last.pt")["state"]
-        return {"episodes": state["history"], "evals": state.get("evals", []), "meta": {}}
+        return {"episodes": state["history"], "evals": state.get("evals", []), "meta": {}, "check_split": "validation"}
     if not (model_dir / "meta.json").is_file():
         raise FileNotFoundError(f"{model_dir} is neither a shipped model folder (meta.json, episodes.jsonl) "
                                 "nor a training run folder (last.pt)")
     episodes = [json.loads(x) for x in (model_dir / "episodes.jsonl").read_text().splitlines() if x.strip()]
     meta = json.loads((model_dir / "meta.json").read_text())
-    return {"episodes": episodes, "evals": meta.get("evaluations", []), "meta": meta}
+    # models trained before the validation split (world v1) were checked on the first 20 held-out episodes
+    return {"episodes": episodes, "evals": meta.get("evaluations", []), "meta": meta,
+            "check_split": meta.get("check_split", "heldout")}
 
 
 def _running(values, window: int = 100) -> np.ndarray:
@@ -49,7 +54,7 @@ def training_curves(logs: dict[str, dict], out_dir: Path) -> list[Path]:
         a.plot(steps, _running([e["success"] for e in log["episodes"]]), label="training episodes (last 100)")
         if log["evals"]:
             a.plot([e["env_steps"] for e in log["evals"]], [e["heldout_success"] for e in log["evals"]], "o-",
-                   label="held-out targets (greedy)")
+                   label=f"{CHECK_LABELS[log.get('check_split', 'heldout')]} (greedy checks)")
         a.set(title=name, xlabel="env steps", ylim=(-0.02, 1.02))
         a.grid(alpha=0.3)
         b = ax6[0, k]
@@ -58,10 +63,11 @@ def training_curves(logs: dict[str, dict], out_dir: Path) -> list[Path]:
         b.set(title=name, xlabel="env steps")
         b.grid(alpha=0.3)
     ax5[0, 0].set_ylabel("success rate")
-    ax5[0, 0].legend(fontsize=7, loc="upper left")
+    for a in ax5[0]:
+        a.legend(fontsize=7, loc="upper left")
     ax6[0, 0].set_ylabel("episode reward (eq. 2)")
     ax6[0, 0].legend(fontsize=7)
-    fig5.suptitle("Success on training vs held-out targets during training (cf. paper Fig. 5)")
+    fig5.suptitle("Success on training targets vs new targets during training (cf. paper Fig. 5)")
     fig6.suptitle("Episode reward during training (cf. paper Fig. 6)")
     paths = [out_dir / "training_success.png", out_dir / "training_reward.png"]
     for fig, p in zip((fig5, fig6), paths):

@@ -333,3 +333,20 @@ def test_make_vec_env_wraps_every_env_and_refuses_a_non_callable():
         assert not np.allclose(reward, info["eq2_reward"])
     finally:
         envs.close()
+
+
+def test_a_shipped_models_command_rebuilds_its_config_network_included(tmp_path):
+    """The command recorded in a model's meta (train_regions._command) parses back to the run's config."""
+    import dataclasses
+
+    from factorynav.baselines.lstm_ppo.model import NetConfig
+    from factorynav.baselines.lstm_ppo.train import TrainConfig, parse_config
+    from factorynav.baselines.lstm_ppo.train_regions import _command
+
+    cfg = TrainConfig(task="FactoryNav-Region3-v0", geodesic_shaping=True, ent_coef=0.003, run_dir=str(tmp_path),
+                      net=NetConfig(std_units="normalised", init_log_std=-0.7))
+    args = _command(dataclasses.asdict(cfg))[3:]
+    assert "--net-std-units" in args and "--geodesic-shaping" in args
+    assert parse_config(args) == cfg
+    with pytest.raises(SystemExit):
+        parse_config(["--net-std-units", "metres"])

@@ -515,7 +515,8 @@ def _flag(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
-def main(argv=None) -> None:
+def parse_config(argv=None) -> TrainConfig:
+    """The command line (every TrainConfig field as --name, the network's as --net-name) -> TrainConfig."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     hints = {"max_episode_steps": int, "fine_tune_log_std": float}
     for f in dataclasses.fields(TrainConfig):
@@ -532,7 +533,11 @@ def main(argv=None) -> None:
         net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in dataclasses.fields(NetConfig)})
     except ValueError as e:
         p.error(str(e))
-    train(TrainConfig(**args, net=net))
+    return TrainConfig(**args, net=net)
+
+
+def main(argv=None) -> None:
+    train(parse_config(argv))
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from factorynav.baselines.lstm_ppo.agent import MODELS_DIR
+from factorynav.baselines.lstm_ppo.model import NetConfig
 from factorynav.baselines.lstm_ppo.train import TrainConfig, config_from_dict, load_checkpoint
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks.episodes import task_id_for_region
@@ -46,6 +47,10 @@ def _command(cfg: dict) -> list[str]:
     for k, v in cfg.items():
         if k != "net" and v is not None:
             args += [f"--{k.replace('_', '-')}", str(v)]
+    default_net = dataclasses.asdict(NetConfig())
+    for k, v in (cfg.get("net") or {}).items():  # the network as --net-<name>, where it is not the default
+        if v != default_net.get(k):
+            args += [f"--net-{k.replace('_', '-')}", str(v)]
     return args
 
 
@@ -151,7 +156,7 @@ def export_model(run_dir: Path, name: str, task: str, out_dir: Path = MODELS_DIR
                 best_update=best["update"], env_steps_at_best=best["state"]["global_step"],
                 heldout_success_at_best=best["state"]["best_heldout"], env_steps_total=last["state"]["global_step"],
                 updates_total=last["state"]["update"], wall_s_total=round(last["state"]["wall_s"], 1),
-                evaluations=last["state"].get("evals", []))
+                evaluations=last["state"].get("evals", []), check_split="validation")
     parent = run_dir / "parent_meta.json"
     if parent.is_file():  # a fine-tuned model: its budget includes the run it started from
         meta["parent"] = json.loads(parent.read_text())

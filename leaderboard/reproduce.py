@@ -79,6 +79,10 @@ def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) 
     return plan
 
 
+RECIPE_CAPTION = ("Learned recipes per region: success and cost (env steps/s: a run's env steps over its wall time, "
+                  "checks included, on the 2-core machine that trained it; the four lstm_ppo runs shared it side by side)")
+
+
 def recipe_table(runs: dict) -> tuple[list[str], list[list[str]]]:
     """Recipe x region: held-out success and SPL, and what the models cost (env steps, expert labels,
     wall time), from the shipped models' meta.json and the results."""
@@ -97,9 +101,12 @@ def recipe_table(runs: dict) -> tuple[list[str], list[list[str]]]:
                          "—" if not recs else f"{100 * metrics.collision_rate(recs):.1f} %",
                          "—" if meta is None else f"{cumulative_env_steps(meta):,}",
                          "—" if meta is None else f"{sum(m.get('expert_labels_total', 0) for m in lineage(meta)):,}",
-                         "—" if meta is None else f"{cumulative_wall_s(meta) / 60:.0f} min"])
+                         "—" if meta is None else f"{cumulative_wall_s(meta) / 60:.0f} min",
+                         "—" if meta is None or not cumulative_wall_s(meta) else
+                         f"{cumulative_env_steps(meta) / cumulative_wall_s(meta):.0f}"])
+    # throughput end to end: every env step over the whole wall time, checks and fitting included
     head = ["recipe", "region", "held-out success", "held-out SPL", "collisions", "env steps", "expert labels",
-            "training wall time"]
+            "training wall time", "env steps/s"]
     return head, rows
 
 
@@ -200,7 +207,7 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     model_dirs = sorted((p for p in GLOBAL_MODEL.parent.iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
     logs = {d.name: figures.read_training_log(d) for d in model_dirs if (d / "episodes.jsonl").is_file()}
     artefacts = list(built["written"])
-    extra = {"recipes": (recipe_table(built["runs"]), "Learned recipes per region: success and cost")}
+    extra = {"recipes": (recipe_table(built["runs"]), RECIPE_CAPTION)}
     ablation = ablation_table(built["runs"])
     if ablation:
         extra["ablation_equal_budget"] = (ablation, "Equal-budget ablation: distributed vs one global model")

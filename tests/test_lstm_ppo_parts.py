@@ -304,7 +304,7 @@ def test_geodesic_shaping_telescopes_and_leaves_the_observation_alone():
         added += r1 - info["eq2_reward"]
         base = shaped.unwrapped
         x, y = base.robot_pose[0, :2].tolist()
-        tx, ty = shaped._target()
+        tx, ty = shaped._target
         assert shaped._field(x, y) >= math.hypot(tx - x, ty - y) - 0.15  # one grid cell of slack
         if term or trunc:
             break

@@ -20,7 +20,7 @@ at its nearest reachable cell.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
+from functools import lru_cache
 
 import gymnasium as gym
 import numpy as np
@@ -44,41 +44,32 @@ class GeodesicField:
         return float(self.dist[self.occ.grid.cell_of(x, y)])
 
 
+@lru_cache(maxsize=128)  # one Dijkstra per (map, target); the map is hashed by identity
+def geodesic_field(occupancy, target: tuple[float, float]) -> GeodesicField:
+    return GeodesicField(occupancy, target)
+
+
 class GeodesicShaping(gym.Wrapper):
     """Adds γ·Φ(s') − Φ(s) to a one-env FactoryNav env's reward (module docstring)."""
 
-    def __init__(self, env: gym.Env, gamma: float, cache_size: int = 128):
+    def __init__(self, env: gym.Env, gamma: float):
         super().__init__(env)
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
         self.gamma = float(gamma)
-        self._fields: OrderedDict[tuple[float, float], GeodesicField] = OrderedDict()
-        self._cache_size = cache_size
-        self._field, self._phi = None, 0.0
-
-    def _target(self) -> tuple[float, float]:
-        t = self.env.unwrapped.target_xy[0]
-        return (round(float(t[0]), 3), round(float(t[1]), 3))
-
-    def _field_for(self, target) -> GeodesicField:
-        f = self._fields.get(target)
-        if f is None:
-            f = self._fields[target] = GeodesicField(self.env.unwrapped.occupancy, target)
-            if len(self._fields) > self._cache_size:
-                self._fields.popitem(last=False)
-        else:
-            self._fields.move_to_end(target)
-        return f
+        self._field, self._target, self._phi = None, None, 0.0
 
     def potential(self) -> float:
         base = self.env.unwrapped
         x, y = base.robot_pose[0, :2].tolist()
-        tx, ty = self._target()
+        tx, ty = self._target
         return base.reward_config.c_r * (math.hypot(tx - x, ty - y) - self._field(x, y))
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._field = self._field_for(self._target())
+        t = self.env.unwrapped.target_xy[0]
+        self._target = (round(float(t[0]), 3), round(float(t[1]), 3))  # fixed for the episode
+        self._field = geodesic_field(self.env.unwrapped.occupancy, self._target)
         self._phi = self.potential()
         return obs, dict(info, eq2_reward=0.0)  # the same info keys on every step of a vector env
 

@@ -165,6 +165,14 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     more = dagger.train(dataclasses.replace(cfg, rounds=3))
     assert more["round"] == 3 and more["env_steps"] > state["env_steps"]
     assert [json.loads(x)["round"] for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()] == [1, 2, 3]
+    # a stretch on more validation episodes first re-scores best.pt on that count, so rounds compare like with like
+    longer = dagger.train(dataclasses.replace(cfg, rounds=4, validation_episodes=3))
+    best = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
+    assert longer["validation_episodes"] == best["state"]["validation_episodes"] == 3
+    assert best["state"]["best_validation"] in (0.0, 1 / 3, 2 / 3, 1.0)
+    meta = dagger.ship(tmp_path / "run", tmp_path / "models")
+    assert meta["validation_episodes_at_best"] == 3 and "--validation-episodes 3" in meta["command"]
+    assert "(3 ep.)" in (tmp_path / "models" / "README.md").read_text()
 
 
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):

@@ -15,7 +15,7 @@ which labels every state the student visits. Each round:
    zero LSTM state in `window`-step truncated-backprop windows, MSE between the student's squashed
    mean action and the label in normalised action units;
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
-   benchmark's own `run_episode`; the best validation success is kept as `best.pt` (the paper's rule
+   benchmark's own `run_episode`; the best validation success (ties: the better SPL) is kept as `best.pt` (the paper's rule
    "new-target success decides whether training goes on", on targets the scores never use), and the
    run stops after `patience` rounds without improvement or at `stop_at` validation success.
 
@@ -139,12 +139,25 @@ def _collect_episode(job: dict) -> dict:
                 steps=len(steps["label"]), student_steps=student_steps, check=job["check"])
 
 
-def _validate_episode(job: dict) -> bool:
+def _validate_episode(job: dict) -> tuple[bool, float]:
     from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
     from factorynav.benchmark.evaluate import run_episode
 
     agent = LSTMPPOAgent.from_network(_load_student(job["weights"], job["version"]))
-    return bool(run_episode(_W["val_env"], agent, job["index"], job["seed"])["success"])
+    rec = run_episode(_W["val_env"], agent, job["index"], job["seed"])
+    return bool(rec["success"]), float(rec["spl"])
+
+
+def _validation_check(workers, weights: Path, version: int, cfg: DaggerConfig, n_val: int) -> tuple[float, float]:
+    """(success, SPL) of the greedy student on the first `n_val` validation episodes."""
+    out = workers.map(_validate_episode, [dict(index=i, seed=cfg.seed, weights=str(weights), version=version)
+                                          for i in range(n_val)])
+    return float(np.mean([o[0] for o in out])), float(np.mean([o[1] for o in out]))
+
+
+def _better(val: float, spl: float, state: dict) -> bool:
+    """Higher validation success wins; at equal success (a check at its ceiling) higher SPL does."""
+    return val > state["best_validation"] or (val == state["best_validation"] and spl > state.get("best_validation_spl", -1.0))
 
 
 # --- the pool of labelled data -----------------------------------------------------------------
@@ -278,7 +291,7 @@ def train(cfg: DaggerConfig) -> dict:
     rng = np.random.default_rng(cfg.seed)
     net = LocalRegionNet(cfg.net).eval()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    state = dict(round=0, env_steps=0, expert_steps=0, student_steps=0, best_validation=-1.0,
+    state = dict(round=0, env_steps=0, expert_steps=0, student_steps=0, best_validation=-1.0, best_validation_spl=-1.0,
                  rounds_since_best=0, wall_s=0.0, done=False)
     last = run_dir / "last.pt"
     ck = resume_checkpoint(last, cfg.task, net, opt)
@@ -288,7 +301,9 @@ def train(cfg: DaggerConfig) -> dict:
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)
     truncate_log(run_dir / "log.jsonl", state["round"], key="round")
-    if _stopped_by_rule(state, cfg) or state["round"] >= cfg.rounds:
+    n_val = min(cfg.validation_episodes, len(episodes_for(cfg.task, "validation")))
+    rescore = ck is not None and state.get("validation_episodes", 50) != n_val and (run_dir / "best.pt").exists()
+    if not rescore and (_stopped_by_rule(state, cfg) or state["round"] >= cfg.rounds):
         return state  # finished; a run that only ran out of rounds goes on when given more (--rounds)
     pool: list[dict] = []
     for k in range(state["round"]):
@@ -297,13 +312,21 @@ def train(cfg: DaggerConfig) -> dict:
             pool += _load_round(f)
     episodes_path = _training_episodes(cfg, run_dir)
     n_train = len(episodes_for(cfg.task, "train", episodes_path or DEFAULT_EPISODES_PATH))
-    n_val = min(cfg.validation_episodes, len(episodes_for(cfg.task, "validation")))
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
     weights = run_dir / "student.pt"
     wb = _wandb(cfg, run_dir, recipe="dagger")
     ctx = mp.get_context("forkserver")
     with ctx.Pool(cfg.workers, initializer=_worker_init, initargs=(dataclasses.asdict(cfg), episodes_path)) as workers, \
             open(run_dir / "log.jsonl", "a") as log:
+        if rescore:  # a stretch with a different validation count compares rounds on that count only
+            t0 = time.perf_counter()
+            state["best_validation"], state["best_validation_spl"] = _rescore_best(run_dir, workers, cfg, n_val)
+            state["wall_s"] += time.perf_counter() - t0
+            state["validation_episodes"] = n_val
+            print(f"best.pt re-scored on {n_val} validation episodes: {state['best_validation']:.2f}", flush=True)
+            if _stopped_by_rule(state, cfg):
+                return state
+        state["validation_episodes"] = n_val
         while state["round"] < cfg.rounds:
             t0 = time.perf_counter()
             r = state["round"]
@@ -330,8 +353,7 @@ def train(cfg: DaggerConfig) -> dict:
             # 3. validate on the validation split (never the scored held-out split)
             t2 = time.perf_counter()
             torch.save(net.state_dict(), weights)
-            val = float(np.mean(workers.map(_validate_episode, [
-                dict(index=i, seed=cfg.seed, weights=str(weights), version=r + 1) for i in range(n_val)])))
+            val, val_spl = _validation_check(workers, weights, r + 1, cfg, n_val)
             t_val = time.perf_counter() - t2
             checks = [e for e in episodes if e["check"]]
             steps = sum(e["steps"] for e in episodes)
@@ -339,14 +361,14 @@ def train(cfg: DaggerConfig) -> dict:
             state.update(round=r + 1, env_steps=state["env_steps"] + steps,
                          expert_steps=state["expert_steps"] + steps, student_steps=state["student_steps"] + student,
                          wall_s=state["wall_s"] + time.perf_counter() - t0)
-            if val > state["best_validation"]:
-                state["best_validation"], state["rounds_since_best"] = val, 0
+            if _better(val, val_spl, state):
+                state.update(best_validation=val, best_validation_spl=val_spl, rounds_since_best=0)
                 _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng))
             else:
                 state["rounds_since_best"] += 1
             row = dict(round=r + 1, beta=beta, episodes=len(episodes), env_steps=state["env_steps"],
                        expert_labels=state["expert_steps"], pool_steps=int(sum(len(e["label"]) for e in pool)),
-                       disagreement_before_fit=before, loss=loss, validation_success=val,
+                       disagreement_before_fit=before, loss=loss, validation_success=val, validation_spl=val_spl,
                        check_success=(float(np.mean([e["success"] for e in checks])) if checks else None),
                        check_collision=(float(np.mean([e["collision"] for e in checks])) if checks else None),
                        mixed_success=float(np.mean([e["success"] for e in episodes if not e["check"]])),
@@ -367,6 +389,21 @@ def train(cfg: DaggerConfig) -> dict:
     if wb:
         wb.finish()
     return state
+
+
+def _rescore_best(run_dir: Path, workers, cfg: DaggerConfig, n_val: int) -> tuple[float, float]:
+    """Validation success and SPL of `best.pt` on the first `n_val` validation episodes; the
+    checkpoint's own record is updated, so a later ship reports the count it was chosen on."""
+    from factorynav.baselines.lstm_ppo.train import load_checkpoint
+
+    best = load_checkpoint(run_dir / "best.pt")
+    weights = run_dir / "best_weights.pt"
+    torch.save(best["model"], weights)
+    val, spl = _validation_check(workers, weights, -1 - best["update"], cfg, n_val)
+    best["state"].update(best_validation=val, best_validation_spl=spl, validation_episodes=n_val)
+    _save(run_dir / "best.pt", best)
+    weights.unlink()
+    return val, spl
 
 
 def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
@@ -391,11 +428,15 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     logs.mkdir(exist_ok=True)
     (logs / "log.jsonl").write_text((run_dir / "log.jsonl").read_text())
     st = last["state"]
-    options = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in best["config"].items()
-                       if k in ("task", "seed", "run_dir"))
+    # the last stretch's options: task, seed, run dir and whatever differs from the defaults
+    defaults = dataclasses.asdict(DaggerConfig())
+    options = " ".join(f"--{k.replace('_', '-')} {','.join(map(str, v)) if isinstance(v, (list, tuple)) else v}"
+                       for k, v in last["config"].items()
+                       if k != "net" and (k in ("task", "seed", "run_dir") or v != defaults.get(k)))
     meta = dict(recipe="dagger", task=cfg.task, seed=cfg.seed, command=f"python -m factorynav.baselines.dagger.train {options}",
                 code_revision=code_revision(), best_round=best["update"],
                 validation_success_at_best=best["state"]["best_validation"],
+                validation_episodes_at_best=best["state"].get("validation_episodes", 50),
                 env_steps_at_best=best["state"]["env_steps"], env_steps_total=st["env_steps"],
                 expert_labels_total=st["expert_steps"], student_steps_total=st["student_steps"],
                 rounds_total=st["round"], wall_s_total=round(st["wall_s"], 1))
@@ -409,18 +450,18 @@ def write_models_readme(models_dir: Path) -> Path:
     metas = {p.parent.name: json.loads(p.read_text()) for p in sorted(Path(models_dir).glob("*/meta.json"))}
     rows = [f"| {name} | {m['task']} | {m['seed']} | {m['rounds_total']} | {m['env_steps_total']:,} | "
             f"{m['expert_labels_total']:,} | {m['wall_s_total'] / 60:.0f} min | {m['best_round']} | "
-            f"{m['validation_success_at_best']:.0%} | `{(m['code_revision'] or '?')[:12]}` |" for name, m in metas.items()]
+            f"{m['validation_success_at_best']:.0%} ({m.get('validation_episodes_at_best', 50)} ep.) | `{(m['code_revision'] or '?')[:12]}` |" for name, m in metas.items()]
     text = "\n".join([
         "# Shipped DAgger models", "",
         "Generated by `python -m factorynav.baselines.dagger.train --ship-only --task T --run-dir R`; do not edit.",
         "Each `region<N>.pt` is the best validation checkpoint of its run (weights, config and counters, no",
         "optimizer) of the unchanged Fig. 1 network; `region<N>/` holds the run's `log.jsonl` (one row per",
-        "round) and `meta.json`. Validation success is the training-time check on the first 50 episodes of",
-        "the task's validation split (targets disjoint from the training and held-out ones); the",
+        "round) and `meta.json`. Validation success is the training-time check on the first N (50 or 100) episodes",
+        "of the task's validation split (targets disjoint from the training and held-out ones); the",
         "leaderboard scores the held-out split. Every env step of a DAgger run is labelled by the expert,",
         "so env steps and expert labels are equal; student steps are those the student drove.", "",
         "| model | task | seed | rounds | env steps | expert labels | wall time | best round | "
-        "validation success at best (50 ep.) | code |",
+        "validation success at best | code |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---|", *rows, "", "Commands:", "",
         *[f"    {m['command']}" for m in metas.values()], ""])
     path = Path(models_dir) / "README.md"

@@ -209,5 +209,17 @@ def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its
     assert f"| {dagger_meta['env_steps_total']:,} | {state['global_step']:,} |" in readme and dagger_meta["command"] in readme
     agent = LSTMPPOAgent(checkpoint=str(tmp_path / "models" / "region2.pt"))
     assert agent.checkpoint_hash
+    # the validation gate scores both sides on validation episodes and keeps their results files
+    gate = fine_tune.validation_gate(2, tmp_path / "ft", workers=1, episodes=2)
+    assert gate["ships"] in ("parent", "fine_tuned") and gate["parent"]["episodes"] == gate["fine_tuned"]["episodes"] == 2
+    assert (tmp_path / "ft" / "region2" / "validation_parent.jsonl").is_file()
+    # where the parent wins, its weights ship under the fine-tuned recipe's name, with the budget spent
+    lost = dict(gate, ships="parent")
+    meta = fine_tune.ship(2, tmp_path / "ft", out_dir=tmp_path / "models", gate=lost)
+    shipped_parent = torch.load(tmp_path / "models" / "region2.pt", weights_only=True)
+    assert all(torch.equal(v, load_checkpoint(parent)["model"][k]) for k, v in shipped_parent["model"].items())
+    assert meta["best_update"] == "parent" and meta["env_steps_cumulative"] == dagger_meta["env_steps_total"] + state["global_step"]
+    assert "| DAgger parent |" in (tmp_path / "models" / "README.md").read_text()
+    assert LSTMPPOAgent(checkpoint=str(tmp_path / "models" / "region2.pt")).checkpoint_hash
     assert fine_tune.main(["--regions", "9", "--ship-only"]) == 2
     assert "unknown regions [9]" in capsys.readouterr().err

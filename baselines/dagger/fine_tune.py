@@ -4,6 +4,10 @@ second half of the teacher–student recipe, shipped as the models of `lstm_dagg
     python -m factorynav.baselines.dagger.fine_tune --regions 1,2,4 --run-root runs/ppo_ft
     python -m factorynav.baselines.dagger.fine_tune --regions 2 --run-root runs/ppo_ft --ship-only
 
+Shipping gates each region on all its validation episodes (`validation_gate`): the fine-tuned model
+ships only if it beats its DAgger parent there, and otherwise the parent ships under this recipe's
+name, so the recipe has a model for every region and its distributed agent can run.
+
 Each region is one run of `lstm_ppo/train.py` (so it resumes like any PPO run) started from the
 shipped DAgger model, which is copied into the run as `parent.pt` with its `parent_meta.json`, so
 the exported budget counts the DAgger run's env steps and expert labels too. What makes the switch
@@ -20,6 +24,8 @@ import json
 import shutil
 import sys
 from pathlib import Path
+
+import torch
 
 from factorynav import shipped
 from factorynav.tasks import factory_plan as fp
@@ -46,11 +52,44 @@ def run_config(region: int, run_root: Path, seed: int | None = None, **overrides
                 init_from=str(run_dir / "parent.pt"), run_dir=str(run_dir))
 
 
-def ship(region: int, run_root: Path, out_dir: Path | None = None) -> dict:
+def validation_gate(region: int, run_root: Path, workers: int = 2, episodes: int | None = None) -> dict:
+    """The fine-tuned `best.pt` against its DAgger parent on every validation episode of the region.
+    The fine-tuned model wins only with a higher success rate, or the same with a higher SPL: at a
+    tie the parent stays, since PPO then bought nothing measurable. Each side's results file is kept
+    in the run (`validation_<side>.jsonl`), so an interrupted gate resumes and a finished one is free."""
+    from factorynav.benchmark.evaluate import EvalConfig, evaluate
+
+    run_dir = Path(run_root) / f"region{region}"
+    scores = {}
+    for side, ck in (("parent", run_dir / "parent.pt"), ("fine_tuned", run_dir / "best.pt")):
+        if not ck.is_file():
+            raise FileNotFoundError(f"{ck} is missing: run the fine-tuning of region {region} first")
+        s = evaluate(EvalConfig(agent=PARENT_RECIPE, agent_kwargs={"checkpoint": str(ck)}, task=task_id_for_region(region),
+                                split="validation", episodes=episodes, workers=workers, out=str(run_dir / f"validation_{side}.jsonl"),
+                                progress=False))
+        scores[side] = dict(success=s["success_rate"], spl=s["spl"], collision=s["collision_rate"], episodes=s["episodes"])
+    ft, pa = scores["fine_tuned"], scores["parent"]
+    wins = ft["success"] > pa["success"] or (ft["success"] == pa["success"] and ft["spl"] > pa["spl"])
+    return dict(scores, ships="fine_tuned" if wins else "parent")
+
+
+def ship(region: int, run_root: Path, out_dir: Path | None = None, gate: dict | None = None) -> dict:
+    """Ship region `region`'s fine-tuned model, or, when `gate` says its parent won on validation, the
+    parent's weights under the fine-tuned name: the recipe's model is the better of the two, and its
+    budget counts the fine-tuning steps spent either way."""
     from factorynav.baselines.lstm_ppo.train_regions import export_model
 
     out_dir = Path(out_dir) if out_dir else shipped.models(RECIPE)
-    meta = export_model(Path(run_root) / f"region{region}", f"region{region}", task_id_for_region(region), out_dir)
+    run_dir = Path(run_root) / f"region{region}"
+    meta = export_model(run_dir, f"region{region}", task_id_for_region(region), out_dir)
+    if gate is not None:
+        meta["validation_gate"] = gate
+        if gate["ships"] == "parent":
+            parent = torch.load(run_dir / "parent.pt", map_location="cpu", weights_only=True)
+            torch.save({k: parent[k] for k in ("model", "config", "update", "state", "recipe") if k in parent},
+                       out_dir / f"region{region}.pt")
+            meta.update(best_update="parent", heldout_success_at_best=gate["parent"]["success"])
+        (out_dir / f"region{region}" / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     write_models_readme(out_dir)
     return meta
 
@@ -63,21 +102,28 @@ def write_models_readme(out_dir: Path) -> Path:
     for path in sorted(Path(out_dir).glob("*/meta.json")):
         m = json.loads(path.read_text())
         dagger = m.get("parent", {})
+        g = m.get("validation_gate")
+        gate = (f"{g['parent']['success']:.0%} / {g['parent']['collision']:.0%} → "
+                f"{g['fine_tuned']['success']:.0%} / {g['fine_tuned']['collision']:.0%} | "
+                f"{'fine-tuned' if g['ships'] == 'fine_tuned' else 'DAgger parent'}") if g else "— | fine-tuned (ungated)"
         rows.append(f"| {path.parent.name} | {m['task']} | {dagger.get('env_steps_total', 0):,} | "
                     f"{m['env_steps_total']:,} | {cumulative_env_steps(m):,} | {dagger.get('expert_labels_total', 0):,} | "
-                    f"{cumulative_wall_s(m) / 60:.0f} min | {m['best_update']} | {m['heldout_success_at_best']:.0%} | "
+                    f"{cumulative_wall_s(m) / 60:.0f} min | {m['best_update']} | {gate} | "
                     f"`{(m['code_revision'] or '?')[:12]}` |")
         commands += [dagger.get("command", "?"), m["command"]]
     text = "\n".join([
         "# Shipped DAgger + PPO fine-tuned models", "",
         "Generated by `python -m factorynav.baselines.dagger.fine_tune --ship-only`; do not edit.",
-        "Each `region<N>.pt` is the shipped DAgger model of that region fine-tuned by PPO with the",
-        "environment's reward (`fine_tune.py`): the best validation check of the fine-tuning run (50",
-        "validation episodes; the check's key in the logs is still called `heldout_success`).",
-        "`region<N>/` holds the run's log, episodes and `meta.json`, whose `parent` is the DAgger run.", "",
+        "Each `region<N>.pt` is the recipe's model of that region: the shipped DAgger model fine-tuned by",
+        "PPO with the environment's reward (`fine_tune.py`; the best check of the run, 50 validation",
+        "episodes, logged as `heldout_success`), *if* it beats its DAgger parent on all 100 validation",
+        "episodes (success, then SPL), and otherwise the DAgger parent itself (`best update`: parent).",
+        "The gate column gives validation success / collisions, parent → fine-tuned. Env steps and wall",
+        "time count the fine-tuning run either way. `region<N>/` holds the run's log, episodes and",
+        "`meta.json`, whose `parent` is the DAgger run and `validation_gate` the gate's scores.", "",
         "| model | task | DAgger env steps | PPO env steps | env steps (all) | expert labels | wall time | "
-        "best update | validation success at best (50 ep.) | code |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|", *rows, "", "Commands, in the order they ran:", "",
+        "best update | validation gate (100 ep.) | ships | code |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|---|---|", *rows, "", "Commands, in the order they ran:", "",
         *[f"    {c}" for c in commands], ""])
     path = Path(out_dir) / "README.md"
     path.write_text(text)
@@ -89,7 +135,8 @@ def main(argv=None) -> int:
     p.add_argument("--regions", default=",".join(str(r.index) for r in fp.REGIONS))
     p.add_argument("--run-root", default="runs/ppo_ft")
     p.add_argument("--ship", action="store_true", help="afterwards copy the best models into shipped/models")
-    p.add_argument("--ship-only", action="store_true", help="only copy the finished runs' best models")
+    p.add_argument("--ship-only", action="store_true", help="only gate and ship the finished runs")
+    p.add_argument("--workers", type=int, default=2, help="evaluation processes of the validation gate")
     args = p.parse_args(argv)
     try:
         regions = [int(r) for r in args.regions.split(",")]
@@ -103,9 +150,11 @@ def main(argv=None) -> int:
                 train(TrainConfig(**run_config(r, Path(args.run_root))))
         if args.ship or args.ship_only:
             for r in regions:
-                meta = ship(r, Path(args.run_root))
-                print(f"shipped region {r}: validation {meta['heldout_success_at_best']:.0%} at update "
-                      f"{meta['best_update']}", flush=True)
+                gate = validation_gate(r, Path(args.run_root), workers=args.workers)
+                meta = ship(r, Path(args.run_root), gate=gate)
+                print(f"region {r}: validation parent {gate['parent']['success']:.0%}, fine-tuned "
+                      f"{gate['fine_tuned']['success']:.0%}: ships the {gate['ships'].replace('_', '-')} model "
+                      f"(update {meta['best_update']})", flush=True)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"fine_tune: error: {e}", file=sys.stderr)
         return 2

@@ -166,8 +166,10 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     assert more["round"] == 3 and more["env_steps"] > state["env_steps"]
     assert [json.loads(x)["round"] for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()] == [1, 2, 3]
     # a stretch on more validation episodes first re-scores best.pt on that count, so rounds compare like with like
-    longer = dagger.train(dataclasses.replace(cfg, rounds=4, validation_episodes=3))
+    longer = dagger.train(dataclasses.replace(cfg, rounds=4, validation_episodes=3, lr=1e-4))
     best = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
+    last = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    assert [g["lr"] for g in last["optimizer"]["param_groups"]] == [1e-4]  # the stretch's rate, not the saved one
     assert longer["validation_episodes"] == best["state"]["validation_episodes"] == 3
     assert best["state"]["best_validation"] in (0.0, 1 / 3, 2 / 3, 1.0)
     meta = dagger.ship(tmp_path / "run", tmp_path / "models")

@@ -297,6 +297,8 @@ def train(cfg: DaggerConfig) -> dict:
     ck = resume_checkpoint(last, cfg.task, net, opt)
     if ck is not None:
         state.update(ck["state"])
+        for group in opt.param_groups:  # the stretch's own learning rate (a later stretch may lower it)
+            group["lr"] = cfg.lr
         rng.bit_generator.state = ck["rng"]
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)

@@ -215,6 +215,10 @@ def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its
     gate = fine_tune.validation_gate(2, tmp_path / "ft", workers=1, episodes=2)
     assert gate["ships"] in ("parent", "fine_tuned") and gate["parent"]["episodes"] == gate["fine_tuned"]["episodes"] == 2
     assert (tmp_path / "ft" / "region2" / "validation_parent.jsonl").is_file()
+    # where the fine-tuned model wins and already ships, only its gate record is added (same bytes, same hash)
+    before = (tmp_path / "models" / "region2.pt").read_bytes()
+    kept = fine_tune.ship(2, tmp_path / "ft", out_dir=tmp_path / "models", gate=dict(gate, ships="fine_tuned"))
+    assert kept["validation_gate"]["ships"] == "fine_tuned" and (tmp_path / "models" / "region2.pt").read_bytes() == before
     # where the parent wins, its weights ship under the fine-tuned recipe's name, with the budget spent
     lost = dict(gate, ships="parent")
     meta = fine_tune.ship(2, tmp_path / "ft", out_dir=tmp_path / "models", gate=lost)

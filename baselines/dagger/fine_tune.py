@@ -81,6 +81,16 @@ def ship(region: int, run_root: Path, out_dir: Path | None = None, gate: dict | 
 
     out_dir = Path(out_dir) if out_dir else shipped.models(RECIPE)
     run_dir = Path(run_root) / f"region{region}"
+    meta_path = out_dir / f"region{region}" / "meta.json"
+    if gate is not None and gate["ships"] == "fine_tuned" and meta_path.is_file() and _same_weights(
+            out_dir / f"region{region}.pt", run_dir / "best.pt"):
+        # already shipped: only the gate's record is added, so the model's bytes (and the hash its
+        # results files carry) stay as they are
+        meta = json.loads(meta_path.read_text())
+        meta["validation_gate"] = gate
+        meta_path.write_text(json.dumps(meta, indent=1) + "\n")
+        write_models_readme(out_dir)
+        return meta
     meta = export_model(run_dir, f"region{region}", task_id_for_region(region), out_dir)
     if gate is not None:
         meta["validation_gate"] = gate
@@ -92,6 +102,15 @@ def ship(region: int, run_root: Path, out_dir: Path | None = None, gate: dict | 
         (out_dir / f"region{region}" / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     write_models_readme(out_dir)
     return meta
+
+
+def _same_weights(a: Path, b: Path) -> bool:
+    from factorynav.baselines.lstm_ppo.train import load_checkpoint
+
+    if not a.is_file() or not b.is_file():
+        return False
+    wa, wb = load_checkpoint(a)["model"], load_checkpoint(b)["model"]
+    return wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
 def write_models_readme(out_dir: Path) -> Path:

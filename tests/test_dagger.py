@@ -174,6 +174,7 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     assert best["state"]["best_validation"] in (0.0, 1 / 3, 2 / 3, 1.0)
     meta = dagger.ship(tmp_path / "run", tmp_path / "models")
     assert meta["validation_episodes_at_best"] == 3 and "--validation-episodes 3" in meta["command"]
+    assert len(meta["stretches"]) == 2 and meta["stretches"][-1] == meta["command"]  # both stretches' commands
     assert "(3 ep.)" in (tmp_path / "models" / "README.md").read_text()
 
 

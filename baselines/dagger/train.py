@@ -435,7 +435,13 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     options = " ".join(f"--{k.replace('_', '-')} {','.join(map(str, v)) if isinstance(v, (list, tuple)) else v}"
                        for k, v in last["config"].items()
                        if k != "net" and (k in ("task", "seed", "run_dir") or v != defaults.get(k)))
-    meta = dict(recipe="dagger", task=cfg.task, seed=cfg.seed, command=f"python -m factorynav.baselines.dagger.train {options}",
+    command = f"python -m factorynav.baselines.dagger.train {options}"
+    # a run resumed in stretches with other options keeps every stretch's command, first first
+    previous = json.loads((logs / "meta.json").read_text()) if (logs / "meta.json").is_file() else {}
+    same_run = (previous.get("task"), previous.get("seed")) == (cfg.task, cfg.seed)
+    stretches = previous.get("stretches", [previous["command"]]) if same_run and "command" in previous else []
+    stretches += [] if command in stretches else [command]
+    meta = dict(recipe="dagger", task=cfg.task, seed=cfg.seed, command=command, stretches=stretches,
                 code_revision=code_revision(), best_round=best["update"],
                 validation_success_at_best=best["state"]["best_validation"],
                 validation_episodes_at_best=best["state"].get("validation_episodes", 50),
@@ -461,11 +467,12 @@ def write_models_readme(models_dir: Path) -> Path:
         "round) and `meta.json`. Validation success is the training-time check on the first N (50 or 100) episodes",
         "of the task's validation split (targets disjoint from the training and held-out ones); the",
         "leaderboard scores the held-out split. Every env step of a DAgger run is labelled by the expert,",
-        "so env steps and expert labels are equal; student steps are those the student drove.", "",
+        "so env steps and expert labels are equal; student steps are those the student drove. A run",
+        "resumed in stretches with other options lists one command per stretch, first first.", "",
         "| model | task | seed | rounds | env steps | expert labels | wall time | best round | "
         "validation success at best | code |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---|", *rows, "", "Commands:", "",
-        *[f"    {m['command']}" for m in metas.values()], ""])
+        *[f"    {c}" for m in metas.values() for c in m.get("stretches", [m["command"]])], ""])
     path = Path(models_dir) / "README.md"
     path.write_text(text)
     return path

@@ -69,7 +69,7 @@ def validation_gate(region: int, run_root: Path, workers: int = 2, episodes: int
                                 progress=False))
         scores[side] = dict(success=s["success_rate"], spl=s["spl"], collision=s["collision_rate"], episodes=s["episodes"])
     ft, pa = scores["fine_tuned"], scores["parent"]
-    wins = ft["success"] > pa["success"] or (ft["success"] == pa["success"] and ft["spl"] > pa["spl"])
+    wins = (ft["success"], ft["spl"]) > (pa["success"], pa["spl"])
     return dict(scores, ships="fine_tuned" if wins else "parent")
 
 
@@ -77,6 +77,7 @@ def ship(region: int, run_root: Path, out_dir: Path | None = None, gate: dict | 
     """Ship region `region`'s fine-tuned model, or, when `gate` says its parent won on validation, the
     parent's weights under the fine-tuned name: the recipe's model is the better of the two, and its
     budget counts the fine-tuning steps spent either way."""
+    from factorynav.baselines.lstm_ppo.train import _save, load_checkpoint
     from factorynav.baselines.lstm_ppo.train_regions import export_model
 
     out_dir = Path(out_dir) if out_dir else shipped.models(RECIPE)
@@ -95,9 +96,9 @@ def ship(region: int, run_root: Path, out_dir: Path | None = None, gate: dict | 
     if gate is not None:
         meta["validation_gate"] = gate
         if gate["ships"] == "parent":
-            parent = torch.load(run_dir / "parent.pt", map_location="cpu", weights_only=True)
-            torch.save({k: parent[k] for k in ("model", "config", "update", "state", "recipe") if k in parent},
-                       out_dir / f"region{region}.pt")
+            parent = load_checkpoint(run_dir / "parent.pt")
+            _save(out_dir / f"region{region}.pt",
+                  {k: parent[k] for k in ("model", "config", "update", "state", "recipe") if k in parent})
             meta.update(best_update="parent", heldout_success_at_best=gate["parent"]["success"])
         (out_dir / f"region{region}" / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     write_models_readme(out_dir)

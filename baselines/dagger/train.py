@@ -157,7 +157,7 @@ def _validation_check(workers, weights: Path, version: int, cfg: DaggerConfig, n
 
 def _better(val: float, spl: float, state: dict) -> bool:
     """Higher validation success wins; at equal success (a check at its ceiling) higher SPL does."""
-    return val > state["best_validation"] or (val == state["best_validation"] and spl > state.get("best_validation_spl", -1.0))
+    return (val, spl) > (state["best_validation"], state["best_validation_spl"])
 
 
 # --- the pool of labelled data -----------------------------------------------------------------
@@ -320,15 +320,14 @@ def train(cfg: DaggerConfig) -> dict:
     ctx = mp.get_context("forkserver")
     with ctx.Pool(cfg.workers, initializer=_worker_init, initargs=(dataclasses.asdict(cfg), episodes_path)) as workers, \
             open(run_dir / "log.jsonl", "a") as log:
+        state["validation_episodes"] = n_val
         if rescore:  # a stretch with a different validation count compares rounds on that count only
             t0 = time.perf_counter()
             state["best_validation"], state["best_validation_spl"] = _rescore_best(run_dir, workers, cfg, n_val)
             state["wall_s"] += time.perf_counter() - t0
-            state["validation_episodes"] = n_val
             print(f"best.pt re-scored on {n_val} validation episodes: {state['best_validation']:.2f}", flush=True)
             if _stopped_by_rule(state, cfg):
                 return state
-        state["validation_episodes"] = n_val
         while state["round"] < cfg.rounds:
             t0 = time.perf_counter()
             r = state["round"]

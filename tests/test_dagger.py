@@ -123,6 +123,29 @@ def test_fit_reduces_disagreement():
     assert after < 0.5 * before, (before, after)
 
 
+def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
+    rng = np.random.default_rng(2)
+    e = _fake_episode(rng, 9)
+    e["target"][:, 1] -= 0.5  # bearings of both signs
+    m = dagger.mirrored(e)
+    assert np.array_equal(m["rgb"][:, :, 0], e["rgb"][:, :, -1]) and np.array_equal(m["depth"][:, :, 3], e["depth"][:, :, -4])
+    for k in ("target", "prev_velocity", "label"):  # distance and speed kept, bearing and turn negated
+        assert np.array_equal(m[k][:, 0], e[k][:, 0]) and np.array_equal(m[k][:, 1], -e[k][:, 1])
+    assert np.array_equal(m["prev_reward"], e["prev_reward"])  # eq. 2 sees the turn rate squared
+    twice = dagger.mirrored(m)
+    assert all(np.array_equal(twice[k], e[k]) for k in e)
+    # fitting with the augmentation draws from the RNG; without it the draws (and so old runs) are unchanged
+    net = LocalRegionNet().eval()
+    cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
+    r1, r2 = np.random.default_rng(0), np.random.default_rng(0)
+    dagger.fit(net, torch.optim.Adam(net.parameters()), [e, e], cfg, r1)
+    dagger._batches([e, e], cfg, r2)
+    assert r1.random() == r2.random()
+    dagger.fit(net, torch.optim.Adam(net.parameters()), [e, e], dataclasses.replace(cfg, mirror=True), r1)
+    dagger._batches([e, e], cfg, r2)
+    assert r1.random() != r2.random()
+
+
 def test_beta_schedule():
     cfg = dagger.DaggerConfig(betas=(0.5, 0.25))
     assert [cfg.beta(r) for r in range(5)] == [1.0, 0.5, 0.25, 0.0, 0.0]
@@ -176,6 +199,22 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     assert meta["validation_episodes_at_best"] == 3 and "--validation-episodes 3" in meta["command"]
     assert len(meta["stretches"]) == 2 and meta["stretches"][-1] == meta["command"]  # both stretches' commands
     assert "(3 ep.)" in (tmp_path / "models" / "README.md").read_text()
+    # a fresh student fitted on the finished run's whole pool (mirror-augmented) ships with that run's budget
+    from factorynav.baselines.dagger import refit
+
+    rc = refit.RefitConfig(source=str(tmp_path / "run"), run_dir=str(tmp_path / "refit"), seed=1, chunks=2,
+                           patience=5, fit_samples=400, validation_episodes=2, workers=1)
+    first = refit.refit(rc)
+    assert first["chunk"] == 2 and first["env_steps"] == longer["env_steps"] and first["round"] == longer["round"]
+    again = refit.refit(dataclasses.replace(rc, chunks=3))  # resumes at chunk 2, goes on to 3
+    assert again["chunk"] == 3
+    assert [json.loads(x)["chunk"] for x in (tmp_path / "refit" / "log.jsonl").read_text().splitlines()] == [1, 2, 3]
+    meta = dagger.ship(tmp_path / "refit", tmp_path / "refit_models")
+    assert meta["command"].startswith("python -m factorynav.baselines.dagger.refit") and "--chunks 3" in meta["command"]
+    assert meta["env_steps_total"] == longer["env_steps"] and meta["refit_source"] == str(tmp_path / "run")
+    with pytest.raises(FileNotFoundError, match="needs the whole pool"):
+        (tmp_path / "run" / "data" / "round_01.npz").unlink()
+        refit.refit(dataclasses.replace(rc, run_dir=str(tmp_path / "refit2")))
 
 
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):

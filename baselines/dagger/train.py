@@ -56,6 +56,7 @@ class DaggerConfig:
     betas: tuple[float, ...] = (0.5, 0.25)  # expert share of steps in rounds 1, 2, ...; 0 afterwards
     epochs_per_round: int = 3  # passes over the pool per round, up to fit_samples_per_round steps
     fit_samples_per_round: int = 300_000
+    mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
     batch_episodes: int = 16
     window: int = 32
@@ -223,12 +224,24 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int):
         state = (state[0].detach(), state[1].detach())
 
 
+def mirrored(episode: dict) -> dict:
+    """The episode in the factory's left-right mirror image: the camera sits on the robot's axis, so
+    flipping RGB and depth across the image width and negating the target's bearing, the previous
+    turn command and the turn label gives a consistent episode of a mirrored world (R(t-1) is
+    unchanged: eq. 2 depends on the turn rate only through its square)."""
+    flip = np.float32([1.0, -1.0])
+    return dict(episode, rgb=episode["rgb"][:, :, ::-1], depth=episode["depth"][:, :, ::-1],
+                target=episode["target"] * flip, prev_velocity=episode["prev_velocity"] * flip,
+                label=episode["label"] * flip)
+
+
 def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> float:
     """Behaviour cloning on the pool; returns the mean per-window loss."""
     net.train()
     losses: list[float] = []
     for idx in _batches(pool, cfg, rng):
-        for pred, labels in _windows(net, [pool[i] for i in idx], cfg.window):
+        batch = [mirrored(pool[i]) if cfg.mirror and rng.random() < 0.5 else pool[i] for i in idx]
+        for pred, labels in _windows(net, batch, cfg.window):
             loss = ((pred - labels) ** 2).sum(-1).mean()
             opt.zero_grad()
             loss.backward()
@@ -434,7 +447,7 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     options = " ".join(f"--{k.replace('_', '-')} {','.join(map(str, v)) if isinstance(v, (list, tuple)) else v}"
                        for k, v in last["config"].items()
                        if k != "net" and (k in ("task", "seed", "run_dir") or v != defaults.get(k)))
-    command = f"python -m factorynav.baselines.dagger.train {options}"
+    command = st.get("refit_command") or f"python -m factorynav.baselines.dagger.train {options}"
     # a run resumed in stretches with other options keeps every stretch's command, first first
     previous = json.loads((logs / "meta.json").read_text()) if (logs / "meta.json").is_file() else {}
     same_run = (previous.get("task"), previous.get("seed")) == (cfg.task, cfg.seed)
@@ -447,6 +460,8 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
                 env_steps_at_best=best["state"]["env_steps"], env_steps_total=st["env_steps"],
                 expert_labels_total=st["expert_steps"], student_steps_total=st["student_steps"],
                 rounds_total=st["round"], wall_s_total=round(st["wall_s"], 1))
+    if "refit" in st:  # a fresh student fitted on a finished run's pool (refit.py)
+        meta.update(refit_source=st["refit"]["source"], refit_chunk_at_best=best["state"]["chunk"])
     (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     write_models_readme(models_dir)
     return meta
@@ -498,6 +513,8 @@ def config_from_dict(d: dict) -> DaggerConfig:
 
 
 def main(argv=None) -> None:
+    from factorynav.baselines.lstm_ppo.train import _flag
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     for f in dataclasses.fields(DaggerConfig):
         if f.name == "net":
@@ -507,8 +524,8 @@ def main(argv=None) -> None:
             p.add_argument("--betas", type=lambda s: tuple(float(v) for v in s.split(",")), default=default,
                            metavar="B1,B2,...")
             continue
-        kind = int if f.name == "max_episode_steps" else str if default is None else type(default)
-        p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.upper())
+        kind = int if f.name == "max_episode_steps" else str if default is None else _flag if isinstance(default, bool) else type(default)
+        p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
     p.add_argument("--ship", action="store_true", help="after training, copy the best model into the shipped models")
     p.add_argument("--ship-only", action="store_true", help="ship --run-dir's best model without training")
     args = vars(p.parse_args(argv))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shutil
 import time
 
 import numpy as np
@@ -169,7 +170,8 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     assert rows[0]["beta"] == 1.0 and rows[1]["beta"] == 0.5
     assert rows[1]["env_steps"] == state["env_steps"] == state["expert_steps"] > 0
     # the student learned something from the expert: less disagreement than an untrained net on round 0
-    pool = dagger._load_round(tmp_path / "run" / "data" / "round_00.npz")
+    pool = dagger._load_round(tmp_path / "run" / "data" / "round_00")
+    assert isinstance(pool[0]["rgb"], np.memmap)  # the pool is read from disk, not held in memory
     torch.manual_seed(cfg.seed)
     fresh = LocalRegionNet(cfg.net).eval()
     agent = LSTMDaggerAgent(checkpoint=str(tmp_path / "run" / "last.pt"))
@@ -206,14 +208,16 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
                            patience=5, fit_samples=400, validation_episodes=2, workers=1)
     first = refit.refit(rc)
     assert first["chunk"] == 2 and first["env_steps"] == longer["env_steps"] and first["round"] == longer["round"]
-    again = refit.refit(dataclasses.replace(rc, chunks=3))  # resumes at chunk 2, goes on to 3
+    again = refit.refit(dataclasses.replace(rc, chunks=3, lr=1e-4))  # resumes at chunk 2, goes on to 3
     assert again["chunk"] == 3
+    last = torch.load(tmp_path / "refit" / "last.pt", weights_only=False)
+    assert [g["lr"] for g in last["optimizer"]["param_groups"]] == [1e-4]
     assert [json.loads(x)["chunk"] for x in (tmp_path / "refit" / "log.jsonl").read_text().splitlines()] == [1, 2, 3]
     meta = dagger.ship(tmp_path / "refit", tmp_path / "refit_models")
     assert meta["command"].startswith("python -m factorynav.baselines.dagger.refit") and "--chunks 3" in meta["command"]
     assert meta["env_steps_total"] == longer["env_steps"] and meta["refit_source"] == str(tmp_path / "run")
     with pytest.raises(FileNotFoundError, match="needs the whole pool"):
-        (tmp_path / "run" / "data" / "round_01.npz").unlink()
+        shutil.rmtree(tmp_path / "run" / "data" / "round_01")
         refit.refit(dataclasses.replace(rc, run_dir=str(tmp_path / "refit2")))
 
 

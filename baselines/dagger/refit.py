@@ -32,7 +32,7 @@ from factorynav.baselines.lstm_ppo.model import LocalRegionNet
 
 @dataclass
 class RefitConfig:
-    source: str = "runs/dagger/region1"  # a DAgger run directory with last.pt and data/round_NN.npz
+    source: str = "runs/dagger/region1"  # a DAgger run directory with last.pt and data/round_NN
     run_dir: str = "runs/dagger/region1_refit"
     seed: int = 0
     mirror: bool = True
@@ -49,8 +49,8 @@ class RefitConfig:
 
 
 def load_pool(source: Path, rounds: int) -> list[dict]:
-    files = [source / "data" / f"round_{k:02d}.npz" for k in range(rounds)]
-    missing = [f.name for f in files if not f.is_file()]
+    files = [dagger.round_data(source / "data", k) for k in range(rounds)]
+    missing = [f"round_{k:02d}" for k, f in enumerate(files) if f is None]
     if missing:
         raise FileNotFoundError(f"{source} lacks the pooled data of {len(missing)} of its {rounds} rounds "
                                 f"({', '.join(missing[:3])}...): a refit needs the whole pool on this machine")
@@ -81,6 +81,8 @@ def refit(rc: RefitConfig) -> dict:
     ck = resume_checkpoint(last, cfg.task, net, opt)
     if ck is not None:
         state.update(ck["state"])
+        for group in opt.param_groups:  # the stretch's own learning rate (a later stretch may lower it)
+            group["lr"] = rc.lr
         rng.bit_generator.state = ck["rng"]
         torch.set_rng_state(ck["torch_rng"])
         state.update(refit=dataclasses.asdict(rc), refit_command=rc.command())  # this stretch's options

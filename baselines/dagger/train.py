@@ -20,7 +20,7 @@ which labels every state the student visits. Each round:
    run stops after `patience` rounds without improvement or at `stop_at` validation success.
 
 Collection and validation run in `workers` processes. After every round the run writes `last.pt`
-(network, optimizer, counters, RNG state) and the round's data (`data/round_NN.npz`) atomically; a
+(network, optimizer, counters, RNG state) and the round's data (`data/round_NN/`, memory-mapped when read) atomically; a
 killed run resumes at the last finished round with the log cut back to it. A resume on a machine
 without the data folder (only the committed checkpoint) continues with an empty pool.
 """
@@ -32,6 +32,7 @@ import dataclasses
 import json
 import multiprocessing as mp
 import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,6 +72,7 @@ class DaggerConfig:
     torch_threads: int = 1
     max_episode_steps: int | None = None
     episodes_path: str | None = None  # default: the region's curriculum (training + channel jobs)
+    total_env_steps: int | None = None  # stop once this many env steps are spent (an equal-budget run)
     run_dir: str = "runs/dagger"
     wandb_mode: str = "offline"
     net: NetConfig = field(default_factory=NetConfig)
@@ -162,18 +164,37 @@ def _better(val: float, spl: float, state: dict) -> bool:
 
 
 # --- the pool of labelled data -----------------------------------------------------------------
+def round_data(data_dir: Path, k: int) -> Path | None:
+    """Round k's saved data: a folder of .npy arrays (read memory-mapped), or the older single .npz."""
+    for path in (data_dir / f"round_{k:02d}", data_dir / f"round_{k:02d}.npz"):
+        if path.exists():
+            return path
+    return None
+
+
 def _save_round(path: Path, episodes: list[dict]) -> None:
+    """One .npy per array in a folder that appears whole (written beside it, then renamed)."""
     lengths = np.array([e["steps"] for e in episodes])
-    flat = {k: np.concatenate([e["arrays"][k] for e in episodes]) for k in episodes[0]["arrays"]}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, lengths=lengths, **flat)
+    tmp = path.with_name(path.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    np.save(tmp / "lengths.npy", lengths)
+    for k in episodes[0]["arrays"]:
+        np.save(tmp / f"{k}.npy", np.concatenate([e["arrays"][k] for e in episodes]))
+    shutil.rmtree(path, ignore_errors=True)
     os.replace(tmp, path)
 
 
 def _load_round(path: Path) -> list[dict]:
-    with np.load(path) as z:
-        cuts = np.cumsum(z["lengths"])[:-1]
-        parts = {k: np.split(z[k], cuts) for k in z.files if k != "lengths"}
+    """A round's episodes. A folder is memory-mapped, so a pool of millions of steps (≈ 12 kB each)
+    need not fit in memory; the older .npz rounds are read whole."""
+    if path.is_dir():
+        z = {f.stem: np.load(f, mmap_mode="r") for f in sorted(path.glob("*.npy"))}
+    else:
+        with np.load(path) as npz:
+            z = {k: npz[k] for k in npz.files}
+    cuts = np.cumsum(z["lengths"])[:-1]
+    parts = {k: np.split(v, cuts) for k, v in z.items() if k != "lengths"}
     return [{k: parts[k][i] for k in parts} for i in range(len(cuts) + 1)]
 
 
@@ -322,8 +343,8 @@ def train(cfg: DaggerConfig) -> dict:
         return state  # finished; a run that only ran out of rounds goes on when given more (--rounds)
     pool: list[dict] = []
     for k in range(state["round"]):
-        f = run_dir / "data" / f"round_{k:02d}.npz"
-        if f.exists():
+        f = round_data(run_dir / "data", k)
+        if f is not None:
             pool += _load_round(f)
     episodes_path = _training_episodes(cfg, run_dir)
     n_train = len(episodes_for(cfg.task, "train", episodes_path or DEFAULT_EPISODES_PATH))
@@ -355,8 +376,8 @@ def train(cfg: DaggerConfig) -> dict:
             # 1. collect
             episodes = workers.map(_collect_episode, jobs, chunksize=4)
             t_collect = time.perf_counter() - t0
-            _save_round(run_dir / "data" / f"round_{r:02d}.npz", episodes)
-            pool += [e["arrays"] for e in episodes]
+            _save_round(run_dir / "data" / f"round_{r:02d}", episodes)
+            pool += _load_round(run_dir / "data" / f"round_{r:02d}")  # memory-mapped, like the rest
             before = disagreement(net, [e["arrays"] for e in episodes], cfg)
             # 2. fit
             t1 = time.perf_counter()
@@ -496,6 +517,8 @@ def _stopped_by_rule(state: dict, cfg: DaggerConfig, last_validation: float | No
     """The paper's rule on validation success: stop at `stop_at`, or after `patience` rounds without
     a better check (never before `min_rounds`)."""
     val = state["best_validation"] if last_validation is None else last_validation
+    if cfg.total_env_steps is not None and state["env_steps"] >= cfg.total_env_steps:
+        return True
     return (val >= cfg.stop_at or state["rounds_since_best"] >= cfg.patience) and state["round"] >= cfg.min_rounds
 
 
@@ -524,7 +547,7 @@ def main(argv=None) -> None:
             p.add_argument("--betas", type=lambda s: tuple(float(v) for v in s.split(",")), default=default,
                            metavar="B1,B2,...")
             continue
-        kind = int if f.name == "max_episode_steps" else str if default is None else _flag if isinstance(default, bool) else type(default)
+        kind = int if f.name in ("max_episode_steps", "total_env_steps") else str if default is None else _flag if isinstance(default, bool) else type(default)
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
     p.add_argument("--ship", action="store_true", help="after training, copy the best model into the shipped models")
     p.add_argument("--ship-only", action="store_true", help="ship --run-dir's best model without training")

@@ -58,7 +58,7 @@ def load_pool(source: Path, rounds: int) -> list[dict]:
 
 
 def refit(rc: RefitConfig) -> dict:
-    from factorynav.baselines.lstm_ppo.train import load_checkpoint, resume_checkpoint, truncate_log
+    from factorynav.baselines.lstm_ppo.train import load_checkpoint, truncate_log
     from factorynav.tasks.episodes import episodes_for
 
     source, run_dir = Path(rc.source), Path(rc.run_dir)
@@ -78,13 +78,9 @@ def refit(rc: RefitConfig) -> dict:
                  chunks_since_best=0, validation_episodes=rc.validation_episodes, refit=dataclasses.asdict(rc),
                  refit_command=rc.command(), done=False)
     last = run_dir / "last.pt"
-    ck = resume_checkpoint(last, cfg.task, net, opt)
+    ck = dagger.resume(last, cfg.task, net, opt, rng, rc.lr)
     if ck is not None:
         state.update(ck["state"])
-        for group in opt.param_groups:  # the stretch's own learning rate (a later stretch may lower it)
-            group["lr"] = rc.lr
-        rng.bit_generator.state = ck["rng"]
-        torch.set_rng_state(ck["torch_rng"])
         state.update(refit=dataclasses.asdict(rc), refit_command=rc.command())  # this stretch's options
         print(f"resumed from {last}: chunk {state['chunk']}", flush=True)
     truncate_log(run_dir / "log.jsonl", state["chunk"], key="chunk")

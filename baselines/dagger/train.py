@@ -313,9 +313,23 @@ def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
     return str(path)
 
 
+def resume(last: Path, task: str, net, opt, rng: np.random.Generator, lr: float) -> dict | None:
+    """`last.pt` loaded into the network, optimizer and RNGs (None for a new run); the stretch
+    trains at its own learning rate `lr` (a later stretch may lower it). Shared with refit.py."""
+    from factorynav.baselines.lstm_ppo.train import resume_checkpoint
+
+    ck = resume_checkpoint(last, task, net, opt)
+    if ck is not None:
+        for group in opt.param_groups:
+            group["lr"] = lr
+        rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+    return ck
+
+
 # --- the loop ----------------------------------------------------------------------------------
 def train(cfg: DaggerConfig) -> dict:
-    from factorynav.baselines.lstm_ppo.train import _wandb, resume_checkpoint, truncate_log
+    from factorynav.baselines.lstm_ppo.train import _wandb, truncate_log
     from factorynav.tasks.episodes import DEFAULT_EPISODES_PATH, episodes_for
 
     run_dir = Path(cfg.run_dir)
@@ -328,13 +342,9 @@ def train(cfg: DaggerConfig) -> dict:
     state = dict(round=0, env_steps=0, expert_steps=0, student_steps=0, best_validation=-1.0, best_validation_spl=-1.0,
                  rounds_since_best=0, wall_s=0.0, done=False)
     last = run_dir / "last.pt"
-    ck = resume_checkpoint(last, cfg.task, net, opt)
+    ck = resume(last, cfg.task, net, opt, rng, cfg.lr)
     if ck is not None:
         state.update(ck["state"])
-        for group in opt.param_groups:  # the stretch's own learning rate (a later stretch may lower it)
-            group["lr"] = cfg.lr
-        rng.bit_generator.state = ck["rng"]
-        torch.set_rng_state(ck["torch_rng"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)
     truncate_log(run_dir / "log.jsonl", state["round"], key="round")
     n_val = min(cfg.validation_episodes, len(episodes_for(cfg.task, "validation")))

@@ -75,21 +75,20 @@ def refit(rc: RefitConfig) -> dict:
     # the budget is the source's: its counters ride along, so ship() reports the data that was used
     budget = {k: src["state"][k] for k in ("round", "env_steps", "expert_steps", "student_steps")}
     state = dict(budget, wall_s=src["state"]["wall_s"], chunk=0, best_validation=-1.0, best_validation_spl=-1.0,
-                 chunks_since_best=0, validation_episodes=rc.validation_episodes, refit=dataclasses.asdict(rc),
-                 refit_command=rc.command(), done=False)
+                 chunks_since_best=0, validation_episodes=rc.validation_episodes, done=False)
     last = run_dir / "last.pt"
     ck = dagger.resume(last, cfg.task, net, opt, rng, rc.lr)
     if ck is not None:
         state.update(ck["state"])
-        state.update(refit=dataclasses.asdict(rc), refit_command=rc.command())  # this stretch's options
         print(f"resumed from {last}: chunk {state['chunk']}", flush=True)
+    state["refit"] = dataclasses.asdict(rc)  # this stretch's options (ship() writes its command from them)
     truncate_log(run_dir / "log.jsonl", state["chunk"], key="chunk")
     if _stopped(state, rc):
         return state  # finished; one that only ran out of chunks goes on when given more (--chunks)
     pool = load_pool(source, budget["round"])
     n_val = min(rc.validation_episodes, len(episodes_for(cfg.task, "validation")))
     weights = run_dir / "student.pt"
-    episodes_path = dagger._training_episodes(dagger.config_from_dict(src["config"]), source)
+    episodes_path = dagger._training_episodes(cfg, source)
     with mp.get_context("forkserver").Pool(rc.workers, initializer=dagger._worker_init,
                                            initargs=(dataclasses.asdict(cfg), episodes_path)) as workers, \
             open(run_dir / "log.jsonl", "a") as log:

@@ -386,8 +386,9 @@ def train(cfg: DaggerConfig) -> dict:
             # 1. collect
             episodes = workers.map(_collect_episode, jobs, chunksize=4)
             t_collect = time.perf_counter() - t0
-            _save_round(run_dir / "data" / f"round_{r:02d}", episodes)
-            pool += _load_round(run_dir / "data" / f"round_{r:02d}")  # memory-mapped, like the rest
+            saved = run_dir / "data" / f"round_{r:02d}"
+            _save_round(saved, episodes)
+            pool += _load_round(saved)  # memory-mapped, like the rest
             before = disagreement(net, [e["arrays"] for e in episodes], cfg)
             # 2. fit
             t1 = time.perf_counter()
@@ -478,7 +479,12 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     options = " ".join(f"--{k.replace('_', '-')} {','.join(map(str, v)) if isinstance(v, (list, tuple)) else v}"
                        for k, v in last["config"].items()
                        if k != "net" and (k in ("task", "seed", "run_dir") or v != defaults.get(k)))
-    command = st.get("refit_command") or f"python -m factorynav.baselines.dagger.train {options}"
+    if "refit" in st:  # a fresh student fitted on a finished run's pool (refit.py)
+        from factorynav.baselines.dagger.refit import RefitConfig
+
+        command = RefitConfig(**st["refit"]).command()
+    else:
+        command = f"python -m factorynav.baselines.dagger.train {options}"
     # a run resumed in stretches with other options keeps every stretch's command, first first
     previous = json.loads((logs / "meta.json").read_text()) if (logs / "meta.json").is_file() else {}
     same_run = (previous.get("task"), previous.get("seed")) == (cfg.task, cfg.seed)
@@ -491,7 +497,7 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
                 env_steps_at_best=best["state"]["env_steps"], env_steps_total=st["env_steps"],
                 expert_labels_total=st["expert_steps"], student_steps_total=st["student_steps"],
                 rounds_total=st["round"], wall_s_total=round(st["wall_s"], 1))
-    if "refit" in st:  # a fresh student fitted on a finished run's pool (refit.py)
+    if "refit" in st:
         meta.update(refit_source=st["refit"]["source"], refit_chunk_at_best=best["state"]["chunk"])
     (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     write_models_readme(models_dir)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import time
 import zlib
 from pathlib import Path
 
@@ -114,14 +115,36 @@ def read_record_log(path: str | Path) -> list:
     return records
 
 
-def read_offline_run(run_dir: str | Path) -> dict:
-    """{'config', 'history', 'summary', 'tables'} of an offline run folder."""
+def _finished_records(log: Path, wait_s: float) -> list:
+    """The log's records once its `exit` record is on disk.
+
+    `run.finish()` can return while wandb-core's writer (another process) is still flushing the
+    file, so a reader right after it may see a truncated log: poll until the run's last record is
+    there, and say so plainly if it never comes.
+    """
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            records = read_record_log(log)
+            problem = None if any(r.WhichOneof("record_type") == "exit" for r in records) else "has no exit record"
+        except ValueError as err:  # a record cut off mid-write reads as a bad checksum
+            problem = str(err)
+        if problem is None:
+            return records
+        if time.monotonic() >= deadline:
+            raise ValueError(f"{log}: the run is not finished (or the file is damaged) after waiting {wait_s:g} s: "
+                             f"{problem}")
+        time.sleep(0.1)
+
+
+def read_offline_run(run_dir: str | Path, wait_s: float = 30.0) -> dict:
+    """{'config', 'history', 'summary', 'tables'} of a finished offline run folder."""
     run_dir = Path(run_dir)
     logs = list(run_dir.glob("run-*.wandb"))
     if not logs:
         raise FileNotFoundError(f"no run-*.wandb file in {run_dir}")
     config, history, summary = {}, [], {}
-    for rec in read_record_log(logs[0]):
+    for rec in _finished_records(logs[0], wait_s):
         kind = rec.WhichOneof("record_type")
         if kind == "run":
             for item in rec.run.config.update:

@@ -314,6 +314,28 @@ def test_wandb_offline_run_records_config_summary_and_table(tmp_path):
     assert sorted(ids) == ["R4-heldout-000", "R4-heldout-001", "R4-heldout-002"]
 
 
+def test_reading_an_offline_run_waits_for_its_exit_record_and_refuses_a_cut_off_log(tmp_path):
+    """wandb-core may still be flushing after run.finish(): a reader must wait, not return a config-less run."""
+    import shutil
+    import threading
+
+    from factorynav.leaderboard.wandb_log import log_evaluation, read_offline_run
+
+    header = {"type": "header", "agent": {"name": "random"}, "task": "FactoryNav-Region4-v0", "split": "heldout",
+              "seed": 0}
+    log_evaluation(header, [], {"success_rate": 0.5}, project="fn-test", mode="offline", directory=str(tmp_path / "wb"))
+    (run,) = (tmp_path / "wb" / "wandb").glob("offline-run-*")
+    (log,) = run.glob("run-*.wandb")
+    whole = log.read_bytes()
+    cut = tmp_path / "cut"
+    shutil.copytree(run, cut)
+    (cut / log.name).write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(ValueError, match="not finished"):
+        read_offline_run(cut, wait_s=0.3)
+    threading.Timer(0.5, (cut / log.name).write_bytes, args=(whole,)).start()  # the writer catches up
+    assert read_offline_run(cut, wait_s=20)["config"]["task"] == "FactoryNav-Region4-v0"
+
+
 def test_json_roundtrip_of_records_is_exact(tmp_path):
     out = tmp_path / "r.jsonl"
     evaluate(EvalConfig(agent="random", task="FactoryNav-Region1-v0", episodes=1, out=str(out), **QUIET))

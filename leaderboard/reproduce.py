@@ -30,8 +30,8 @@ from factorynav.tasks import factory_plan as fp
 
 SHIPPED_RESULTS = shipped.RESULTS
 SHIPPED_BASELINES = ("oracle", "expert", "reactive", "random")
-GLOBAL_MODEL = shipped.models("lstm_ppo") / "global.pt"
 # Each learned recipe: (results folder of its region agent, the agent, its shipped models' folder).
+# A recipe's folder may also hold `global.pt`, its equal-budget ablation: one model for the whole map.
 RECIPES = (("lstm_ppo", "lstm_ppo", shipped.models("lstm_ppo")),
            ("lstm_dagger", "lstm_dagger", shipped.models("lstm_dagger")),
            ("lstm_dagger_ppo", "lstm_dagger_ppo", shipped.models("lstm_dagger_ppo")))
@@ -58,25 +58,24 @@ def shipped_regions(models_dir: Path) -> list[int]:
     return [r.index for r in fp.REGIONS if (models_dir / f"region{r.index}.pt").is_file()]
 
 
-def evaluation_plan(ablations: bool = False, global_model: Path = GLOBAL_MODEL) -> list[tuple[str, str, dict, list[str]]]:
+def evaluation_plan(ablations: bool = False, recipes=RECIPES) -> list[tuple[str, str, dict, list[str]]]:
     """(results folder, agent, agent kwargs, tasks) for every shipped model to evaluate.
 
     The headline rows, always: the region models and the distributed agent of the strongest recipe
     whose four region models ship (RECIPES is in order of strength). With `ablations` (they would push the main job past 15 minutes), also every
     other recipe's models (the paper-faithful `lstm_ppo` row among them), the other distributed
-    agents and the equal-budget global model; without it those rows come from the shipped results."""
-    regional, distributed = [], []
-    for folder, agent, models in RECIPES:
+    agents and the equal-budget global models; without it those rows come from the shipped results."""
+    regional, distributed, global_models = [], [], []
+    for folder, agent, models in recipes:
         regions = shipped_regions(models)
         if regions:
             regional.append((folder, agent, {}, [ep.task_id_for_region(r) for r in regions]))
         if len(regions) == len(fp.REGIONS):  # the region classifier is shared by every recipe
             distributed.append((f"distributed_{folder}", f"distributed_{agent}", {}, [ep.FULL_TASK_ID]))
+        if (models / "global.pt").is_file():
+            global_models.append((f"global_{folder}", agent, {"checkpoint": str(models / "global.pt")}, [ep.FULL_TASK_ID]))
     complete = [row for row in regional if len(row[3]) == len(fp.REGIONS)]
-    plan = (regional + distributed) if ablations else (complete[-1:] + distributed[-1:])
-    if ablations and global_model.is_file():
-        plan.append(("global_lstm_ppo", "lstm_ppo", {"checkpoint": str(global_model)}, [ep.FULL_TASK_ID]))
-    return plan
+    return (regional + distributed + global_models) if ablations else (complete[-1:] + distributed[-1:])
 
 
 RECIPE_CAPTION = ("Learned recipes per region: success and cost (env steps/s: a run's env steps over its wall time, "
@@ -110,28 +109,30 @@ def recipe_table(runs: dict) -> tuple[list[str], list[list[str]]]:
     return head, rows
 
 
-def ablation_table(runs: dict, models_dir: Path = GLOBAL_MODEL.parent) -> tuple[list[str], list[list[str]]] | None:
-    """The equal-budget ablation: the distributed agent (four region models) against the global
-    model, with the env steps and training time each cost, from the models' meta.json and the
-    full-map results; None until the global model ships."""
-    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps, cumulative_wall_s
+def ablation_table(runs: dict, recipes=RECIPES) -> tuple[list[str], list[list[str]]] | None:
+    """The equal-budget ablation, per recipe that ships a global model: its distributed agent (four
+    region models) against its one global model, with the env steps, expert labels and training
+    time each cost, from the models' meta.json and the full-map results; None until one ships."""
+    from factorynav.baselines.lstm_ppo.train_regions import cumulative_env_steps, cumulative_wall_s, lineage
     from factorynav.benchmark import metrics
 
-    metas = {p.parent.name: json.loads(p.read_text()) for p in sorted(models_dir.glob("*/meta.json"))}
-    if "global" not in metas:
-        return None
-    regions = [m for name, m in metas.items() if name.startswith("region")]
     rows = []
-    for label, models in (("distributed_lstm_ppo ‡", regions), ("lstm_ppo[checkpoint=global.pt]", [metas["global"]])):
-        cells = []
-        for split in ("heldout", "train"):
-            recs = runs.get((label, split, ep.FULL_TASK_ID))
-            cells += ["—", "—"] if not recs else [f"{100 * metrics.success_rate(recs):.1f} %", f"{metrics.spl(recs):.3f}"]
-        rows.append([label, str(len(models)), f"{sum(cumulative_env_steps(m) for m in models):,}",
-                     f"{sum(cumulative_wall_s(m) for m in models) / 60:.0f} min", *cells])
-    head = ["agent", "models", "env steps", "training time (sum over runs)", "full map held-out success",
-            "held-out SPL", "training-target success", "training-target SPL"]
-    return head, rows
+    for _folder, agent, models_dir in recipes:
+        metas = {p.parent.name: json.loads(p.read_text()) for p in sorted(models_dir.glob("*/meta.json"))}
+        if "global" not in metas:
+            continue
+        regions = [m for name, m in metas.items() if name.startswith("region")]
+        for label, models in ((f"distributed_{agent} ‡", regions), (f"{agent}[checkpoint=global.pt]", [metas["global"]])):
+            cells = []
+            for split in ("heldout", "train"):
+                recs = runs.get((label, split, ep.FULL_TASK_ID))
+                cells += ["—", "—"] if not recs else [f"{100 * metrics.success_rate(recs):.1f} %", f"{metrics.spl(recs):.3f}"]
+            labels = sum(m.get("expert_labels_total", 0) for model in models for m in lineage(model))
+            rows.append([label, str(len(models)), f"{sum(cumulative_env_steps(m) for m in models):,}", f"{labels:,}",
+                         f"{sum(cumulative_wall_s(m) for m in models) / 60:.0f} min", *cells])
+    head = ["agent", "models", "env steps", "expert labels", "training time (sum over runs)",
+            "full map held-out success", "held-out SPL", "training-target success", "training-target SPL"]
+    return (head, rows) if rows else None
 
 
 def route_episode(results_path: Path) -> int:
@@ -203,14 +204,14 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     shipped = [p for d in sorted(SHIPPED_RESULTS.iterdir()) if d.is_dir()
                for p in sorted(d.glob("*.jsonl")) if (d.name, p.name) not in evaluated] if SHIPPED_RESULTS.is_dir() else []
     built = tables.build(shipped + new_files, out, require_complete=not cfg.quick)
-    # every shipped model's log, the global ablation's (if it ships) after the four regions
-    model_dirs = sorted((p for p in GLOBAL_MODEL.parent.iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
+    # the paper-recipe models' logs (Figs. 5-6), the global ablation's (if it ships) after the four regions
+    model_dirs = sorted((p for p in shipped.models("lstm_ppo").iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
     logs = {d.name: figures.read_training_log(d) for d in model_dirs if (d / "episodes.jsonl").is_file()}
     artefacts = list(built["written"])
     extra = {"recipes": (recipe_table(built["runs"]), RECIPE_CAPTION)}
     ablation = ablation_table(built["runs"])
     if ablation:
-        extra["ablation_equal_budget"] = (ablation, "Equal-budget ablation: distributed vs one global model")
+        extra["ablation_equal_budget"] = (ablation, "Equal-budget ablation, per recipe: distributed vs one global model")
     for stem, (tab, caption) in extra.items():
         for ext, text in (("md", tables.to_markdown(*tab)), ("csv", tables.to_csv(*tab)),
                           ("tex", tables.to_latex(*tab, caption))):

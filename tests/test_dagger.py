@@ -216,6 +216,17 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     meta = dagger.ship(tmp_path / "refit", tmp_path / "refit_models")
     assert meta["command"].startswith("python -m factorynav.baselines.dagger.refit") and "--chunks 3" in meta["command"]
     assert meta["env_steps_total"] == longer["env_steps"] and meta["refit_source"] == str(tmp_path / "run")
+    # a full-map run ships as the recipe's global model (the equal-budget ablation), beside the regions
+    (tmp_path / "full").mkdir()
+    for name in ("best.pt", "last.pt"):
+        ck = torch.load(tmp_path / "run" / name, weights_only=False)
+        ck["config"]["task"] = "FactoryNav-Full-v0"
+        torch.save(ck, tmp_path / "full" / name)
+    shutil.copy(tmp_path / "run" / "log.jsonl", tmp_path / "full" / "log.jsonl")
+    meta = dagger.ship(tmp_path / "full", tmp_path / "models")
+    assert (tmp_path / "models" / "global.pt").is_file() and meta["task"] == "FactoryNav-Full-v0"
+    assert json.loads((tmp_path / "models" / "global" / "meta.json").read_text())["env_steps_total"] == longer["env_steps"]
+    assert "| global | FactoryNav-Full-v0 |" in (tmp_path / "models" / "README.md").read_text()
     with pytest.raises(FileNotFoundError, match="needs the whole pool"):
         shutil.rmtree(tmp_path / "run" / "data" / "round_01")
         refit.refit(dataclasses.replace(rc, run_dir=str(tmp_path / "refit2")))

@@ -19,7 +19,7 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
     for fig in ("training_success", "training_reward", "route_full_map"):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000
     table = (out / "tables" / "success_rate_heldout.md").read_text()
-    from factorynav.leaderboard.reproduce import GLOBAL_MODEL, evaluation_plan, shipped_regions, RECIPES
+    from factorynav.leaderboard.reproduce import evaluation_plan, shipped_regions, RECIPES
 
     plan = evaluation_plan()
     agents = [agent for _f, agent, _kw, _t in plan]
@@ -41,10 +41,11 @@ def test_reproduce_quick_writes_every_artefact(tmp_path):
             assert f"| {agent} | region {r} |" in recipes, recipes
     from factorynav.leaderboard.reproduce import SHIPPED_RESULTS
 
-    if GLOBAL_MODEL.is_file():  # the ablation table stands once the global model ships ...
-        assert "| distributed_lstm_ppo ‡ | 4 |" in (out / "tables" / "ablation_equal_budget.md").read_text()
-    if (SHIPPED_RESULTS / "global_lstm_ppo").is_dir():  # ... and its row once its results do
-        assert "| lstm_ppo[checkpoint=global.pt] |" in table, table
+    for folder, agent, models in RECIPES:
+        if (models / "global.pt").is_file():  # a recipe's ablation rows stand once its global model ships ...
+            assert f"| distributed_{agent} ‡ | 4 |" in (out / "tables" / "ablation_equal_budget.md").read_text()
+        if (SHIPPED_RESULTS / f"global_{folder}").is_dir():  # ... and its global row in Table I once its results do
+            assert f"| {agent}[checkpoint=global.pt] |" in table, table
     runs = list((out / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and read_offline_run(runs[0])["tables"]
 
@@ -64,20 +65,29 @@ def test_retrain_runs_the_four_steps_in_dependency_order(capsys):
     assert "parallel must be at least 1" in capsys.readouterr().err
 
 
-def test_ablation_table_counts_steps_and_time_of_every_run(tmp_path):
+def test_ablation_table_counts_steps_labels_and_time_of_every_run(tmp_path):
     from factorynav.leaderboard.reproduce import ablation_table
 
-    def meta(name, steps, wall, parent=None):
-        (tmp_path / name).mkdir()
-        m = {"env_steps_total": steps, "wall_s_total": wall, **({"parent": parent} if parent else {})}
-        (tmp_path / name / "meta.json").write_text(json.dumps(m))
+    def meta(folder, name, steps, wall, parent=None, labels=None):
+        (tmp_path / folder / name).mkdir(parents=True)
+        m = {"env_steps_total": steps, "wall_s_total": wall, **({"parent": parent} if parent else {}),
+             **({"expert_labels_total": labels} if labels is not None else {})}
+        (tmp_path / folder / name / "meta.json").write_text(json.dumps(m))
 
+    recipes = (("ppo", "lstm_ppo", tmp_path / "ppo"), ("dagger", "lstm_dagger", tmp_path / "dagger"))
     for r in (1, 2, 3):
-        meta(f"region{r}", 100, 60.0)
-    meta("region4", 50, 30.0, parent={"env_steps_total": 50, "wall_s_total": 30.0})  # fine-tuned
-    assert ablation_table({}, tmp_path) is None  # nothing to compare before the global model ships
-    meta("global", 400, 600.0)
+        meta("ppo", f"region{r}", 100, 60.0)
+        meta("dagger", f"region{r}", 10, 6.0, labels=10)
+    meta("ppo", "region4", 50, 30.0, parent={"env_steps_total": 50, "wall_s_total": 30.0})  # fine-tuned
+    meta("dagger", "region4", 10, 6.0, labels=10)
+    assert ablation_table({}, recipes) is None  # nothing to compare before a global model ships
+    meta("ppo", "global", 400, 600.0)
     recs = [{"success": s, "geodesic_distance": 10.0, "path_length": 20.0} for s in (True, False, False, False)]
-    head, rows = ablation_table({("distributed_lstm_ppo ‡", "heldout", "FactoryNav-Full-v0"): recs}, tmp_path)
-    assert rows[0][:6] == ["distributed_lstm_ppo ‡", "4", "400", "4 min", "25.0 %", "0.125"]
-    assert rows[1][:4] == ["lstm_ppo[checkpoint=global.pt]", "1", "400", "10 min"] and rows[1][4] == "—"
+    head, rows = ablation_table({("distributed_lstm_ppo ‡", "heldout", "FactoryNav-Full-v0"): recs}, recipes)
+    assert len(rows) == 2 and head[3] == "expert labels"
+    assert rows[0][:7] == ["distributed_lstm_ppo ‡", "4", "400", "0", "4 min", "25.0 %", "0.125"]
+    assert rows[1][:5] == ["lstm_ppo[checkpoint=global.pt]", "1", "400", "0", "10 min"] and rows[1][5] == "—"
+    meta("dagger", "global", 40, 24.0, labels=40)  # the second recipe's pair follows
+    _, rows = ablation_table({}, recipes)
+    assert [r[:4] for r in rows[2:]] == [["distributed_lstm_dagger ‡", "4", "40", "40"],
+                                         ["lstm_dagger[checkpoint=global.pt]", "1", "40", "40"]]

@@ -454,7 +454,8 @@ def _rescore_best(run_dir: Path, workers, cfg: DaggerConfig, n_val: int) -> tupl
 
 def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     """Copy a finished run's best model (weights, config, counters; no optimizer) to
-    `models_dir/region<N>.pt`, its log and a meta.json (command, steps, expert labels, wall time)."""
+    `models_dir/region<N>.pt` (a full-map run: `global.pt`, the equal-budget ablation), its log and a
+    meta.json (command, steps, expert labels, wall time)."""
     from factorynav.baselines.dagger.agent import DAGGER_MODELS_DIR
     from factorynav.baselines.lstm_ppo.train import load_checkpoint
     from factorynav.benchmark.results import code_revision
@@ -464,9 +465,7 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     best, last = load_checkpoint(run_dir / "best.pt"), load_checkpoint(run_dir / "last.pt")
     cfg = config_from_dict(best["config"])
     region = TASKS[cfg.task].region
-    if region is None:
-        raise ValueError(f"{run_dir} trained {cfg.task}; only region models ship")
-    name = f"region{region}"
+    name = "global" if region is None else f"region{region}"
     models_dir.mkdir(parents=True, exist_ok=True)
     torch.save(dict(model=best["model"], config=best["config"], update=best["update"], state=best["state"],
                     recipe="dagger"), models_dir / f"{name}.pt")

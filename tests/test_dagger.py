@@ -284,3 +284,39 @@ def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its
     assert LSTMPPOAgent(checkpoint=str(tmp_path / "models" / "region2.pt")).checkpoint_hash
     assert fine_tune.main(["--regions", "9", "--ship-only"]) == 2
     assert "unknown regions [9]" in capsys.readouterr().err
+
+
+def test_a_path_relabelled_with_its_own_target_is_the_recorded_episode_and_copies_share_its_pictures(tmp_path):
+    """Relabelling recomputes what depends on the target (its coordinates, R(t-1), the expert's label):
+    given the episode's own target it must give back what the env observed, step for step."""
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region2-v0", max_episode_steps=40, relabel_targets=2)
+    dagger._worker_init(dataclasses.asdict(cfg), None)
+    try:
+        base = dagger._W["train_env"].unwrapped
+        episode = dagger._collect_episode(dict(index=3, seed=7, beta=1.0, check=False, weights="", version=0,
+                                               relabel=cfg.relabel_targets))
+        a = episode["arrays"]
+        own = base.current_episodes[0]["target"]
+        same = dagger.relabelled(a["pose"], a["prev_velocity"], own, dagger._W["expert"], base)
+        assert same["length"] == episode["steps"] == len(a["label"])
+        for k in dagger.RELABELLED_KEYS:
+            np.testing.assert_allclose(same[k], a[k], atol=1e-4, err_msg=k)
+        assert len(episode["relabels"]) == 2  # two other training targets, neither the episode's own
+        for r in episode["relabels"]:
+            assert not np.allclose(r["target"][0], a["target"][0], atol=1e-3)
+            assert dagger.MIN_RELABELLED_STEPS <= r["length"] <= episode["steps"]
+        # a target the path passes through: the copy ends before the step that would have arrived
+        cut = dagger.relabelled(a["pose"], a["prev_velocity"], a["pose"][20, :2], dagger._W["expert"], base)
+        assert np.hypot(*(a["pose"][cut["length"], :2] - a["pose"][20, :2])) < base.task.arrival_radius
+        assert (np.hypot(*(a["pose"][:cut["length"], :2] - a["pose"][20, :2]).T) >= base.task.arrival_radius).all()
+    finally:
+        for env in ("train_env", "val_env"):
+            dagger._W[env].close()
+        dagger._W.clear()
+    dagger._save_round(tmp_path / "round_00", [episode])
+    pool = dagger._load_round(tmp_path / "round_00")
+    assert len(pool) == 3 and all(k in pool[1] for k in (*dagger.OBS_KEYS, "label"))
+    n = episode["relabels"][0]["length"]
+    assert np.shares_memory(pool[1]["rgb"], pool[0]["rgb"]) and len(pool[1]["rgb"]) == n  # views, not copies
+    np.testing.assert_array_equal(pool[1]["label"], episode["relabels"][0]["label"])
+    assert dagger.disagreement(LocalRegionNet(cfg.net).eval(), pool, cfg) > 0  # the fit reads copies like any episode

@@ -10,6 +10,9 @@ which labels every state the student visits. Each round:
    jobs; `lstm_ppo/curriculum.py`) driven by a per-step mixture, the expert with probability beta and
    the student otherwise (round 0: the expert alone; then `betas`, then 0), plus `check_episodes`
    driven by the student alone; every step is labelled by the expert, and all rounds are kept;
+   with `relabel_targets` K, each collected path is also kept K times more, as if driven to another
+   training target (its target coordinates, R(t-1) and the expert's labels recomputed from the
+   recorded poses, cut where it would have arrived): more goals per picture, no env steps;
 2. fit: `epochs_per_round` passes of behaviour cloning over the whole pool (at most
    `fit_samples_per_round` steps, so a round's cost stops growing with the pool), whole episodes from a
    zero LSTM state in `window`-step truncated-backprop windows, MSE between the student's squashed
@@ -30,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import multiprocessing as mp
 import os
 import shutil
@@ -44,6 +48,7 @@ from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, prepr
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
+RELABELLED_KEYS = ("target", "prev_reward", "label")  # what another target changes in a recorded path
 
 
 @dataclass
@@ -58,6 +63,7 @@ class DaggerConfig:
     epochs_per_round: int = 3  # passes over the pool per round, up to fit_samples_per_round steps
     fit_samples_per_round: int = 300_000
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
+    relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
     batch_episodes: int = 16
     window: int = 32
@@ -98,6 +104,7 @@ def _worker_init(cfg_dict: dict, episodes_path: str | None) -> None:
               train_env=make_env(cfg.task, split="train", episodes_path=episodes_path, **kw),
               val_env=make_env(cfg.task, split="validation", **kw))
     _W["expert"] = CostToGoExpert(_W["train_env"].unwrapped.occupancy)
+    _W["train_targets"] = sorted({tuple(e["target"]) for e in _W["train_env"].unwrapped.episodes})
 
 
 def _load_student(weights: str, version: int) -> LocalRegionNet:
@@ -118,9 +125,11 @@ def _collect_episode(job: dict) -> dict:
     target = base.current_episodes[0]["target"]
     state = net.initial_state(1) if net is not None else None
     steps: dict[str, list] = {k: [] for k in (*OBS_KEYS, "label")}
+    poses = []
     student_steps = 0
     while True:
         x, y, yaw = base.robot_pose[0].tolist()
+        poses.append((x, y, yaw))
         label = expert.action(x, y, yaw, target)
         action = label
         if net is not None:
@@ -138,8 +147,41 @@ def _collect_episode(job: dict) -> dict:
             break
     arrays = {k: np.stack(v) for k, v in steps.items()}
     arrays["depth"] = arrays["depth"].astype(np.float16)
-    return dict(arrays=arrays, success=bool(info["success"]), collision=bool(info["collision"]),
+    arrays["pose"] = np.array(poses, dtype=np.float32)  # not observed: kept so a path can be relabelled
+    others = [t for t in _W["train_targets"] if math.dist(t, target) > base.task.arrival_radius]
+    picks = rng.permutation(len(others))[:job.get("relabel", 0)]
+    relabels = [r for r in (relabelled(arrays["pose"], arrays["prev_velocity"], others[i], expert, base) for i in picks)
+                if r is not None]
+    return dict(arrays=arrays, relabels=relabels, success=bool(info["success"]), collision=bool(info["collision"]),
                 steps=len(steps["label"]), student_steps=student_steps, check=job["check"])
+
+
+MIN_RELABELLED_STEPS = 8  # a path that passes another target almost at once teaches little
+
+
+def relabelled(poses: np.ndarray, prev_velocity: np.ndarray, target, expert, env) -> dict | None:
+    """A recorded path as if it had been driven to `target`: the observation's target coordinates,
+    R(t-1) (eq. 2 of the env, from the recorded poses and commands) and the expert's labels for that
+    target, cut before the step where the robot would have arrived (that episode ends there). The
+    pictures and V(t-1) do not depend on the target, so the copy keeps only these three arrays and its
+    length; None when fewer than MIN_RELABELLED_STEPS remain."""
+    from factorynav.tasks.nav_env import eq2_reward
+    from factorynav.tasks.observations import target_polar
+
+    if env._reward_mode not in ("dense", "normalized_dense"):
+        raise ValueError(f"relabelling recomputes eq. (2); the env's reward mode is {env._reward_mode!r}")
+    goal = np.tile(np.asarray(target, dtype=np.float64), (len(poses), 1))
+    polar = target_polar(np, poses, goal)
+    arrived = np.nonzero(polar[:, 0] < env.task.arrival_radius)[0]
+    n = int(arrived[0]) if len(arrived) else len(poses)  # the step into the arrival circle ends the episode
+    if n < MIN_RELABELLED_STEPS:
+        return None
+    no = np.zeros(n - 1, dtype=bool)  # a recorded path goes on after step t, so it neither collided nor arrived
+    reward = eq2_reward(np, env.reward_config, polar[:n - 1, 0], polar[1:n, 0], prev_velocity[1:n], no, no)
+    prev_reward = np.concatenate([[0.0], reward * env._reward_scale])[:, None]
+    labels = np.stack([expert.action(x, y, yaw, target) for x, y, yaw in poses[:n]])
+    return dict(length=n, target=polar[:n].astype(np.float32), prev_reward=prev_reward.astype(np.float32),
+                label=labels.astype(np.float32))
 
 
 def _validate_episode(job: dict) -> tuple[bool, float]:
@@ -181,6 +223,12 @@ def _save_round(path: Path, episodes: list[dict]) -> None:
     np.save(tmp / "lengths.npy", lengths)
     for k in episodes[0]["arrays"]:
         np.save(tmp / f"{k}.npy", np.concatenate([e["arrays"][k] for e in episodes]))
+    relabels = [(i, r) for i, e in enumerate(episodes) for r in e.get("relabels", ())]
+    if relabels:  # a copy is its source episode's index, its length and its three target-dependent arrays
+        np.save(tmp / "relabel_source.npy", np.array([i for i, _ in relabels]))
+        np.save(tmp / "relabel_length.npy", np.array([r["length"] for _, r in relabels]))
+        for k in RELABELLED_KEYS:
+            np.save(tmp / f"relabel_{k}.npy", np.concatenate([r[k] for _, r in relabels]))
     shutil.rmtree(path, ignore_errors=True)
     os.replace(tmp, path)
 
@@ -194,8 +242,14 @@ def _load_round(path: Path) -> list[dict]:
         with np.load(path) as npz:
             z = {k: npz[k] for k in npz.files}
     cuts = np.cumsum(z["lengths"])[:-1]
-    parts = {k: np.split(v, cuts) for k, v in z.items() if k != "lengths"}
-    return [{k: parts[k][i] for k in parts} for i in range(len(cuts) + 1)]
+    parts = {k: np.split(v, cuts) for k, v in z.items() if k != "lengths" and not k.startswith("relabel_")}
+    episodes = [{k: parts[k][i] for k in parts} for i in range(len(cuts) + 1)]
+    if "relabel_source" in z:  # the copies share their source's pictures (views of the same map)
+        rcuts = np.cumsum(z["relabel_length"])[:-1]
+        own = {k: np.split(z[f"relabel_{k}"], rcuts) for k in RELABELLED_KEYS}
+        episodes += [{**{k: v[:n] for k, v in episodes[src].items()}, **{k: own[k][j] for k in RELABELLED_KEYS}}
+                     for j, (src, n) in enumerate(zip(z["relabel_source"].tolist(), z["relabel_length"].tolist()))]
+    return episodes
 
 
 _SPAN = (torch.as_tensor(ACTION_HIGH) - torch.as_tensor(ACTION_LOW)) / 2
@@ -382,7 +436,8 @@ def train(cfg: DaggerConfig) -> dict:
             seeds = rng.integers(0, 2**31, size=n_mixed + n_check)
             indices = rng.integers(0, n_train, size=n_mixed + n_check)
             jobs = [dict(index=int(i), seed=int(s), beta=beta if j < n_mixed else 0.0, check=j >= n_mixed,
-                         weights=str(weights), version=r) for j, (i, s) in enumerate(zip(indices, seeds))]
+                         weights=str(weights), version=r, relabel=cfg.relabel_targets)
+                    for j, (i, s) in enumerate(zip(indices, seeds))]
             # 1. collect
             episodes = workers.map(_collect_episode, jobs, chunksize=4)
             t_collect = time.perf_counter() - t0
@@ -403,9 +458,11 @@ def train(cfg: DaggerConfig) -> dict:
             t_val = time.perf_counter() - t2
             checks = [e for e in episodes if e["check"]]
             steps = sum(e["steps"] for e in episodes)
+            relabelled_steps = sum(c["length"] for e in episodes for c in e["relabels"])
             student = sum(e["student_steps"] for e in episodes)
             state.update(round=r + 1, env_steps=state["env_steps"] + steps,
-                         expert_steps=state["expert_steps"] + steps, student_steps=state["student_steps"] + student,
+                         expert_steps=state["expert_steps"] + steps + relabelled_steps,
+                         student_steps=state["student_steps"] + student,
                          wall_s=state["wall_s"] + time.perf_counter() - t0)
             if _better(val, val_spl, state):
                 state.update(best_validation=val, best_validation_spl=val_spl, rounds_since_best=0)
@@ -413,7 +470,7 @@ def train(cfg: DaggerConfig) -> dict:
             else:
                 state["rounds_since_best"] += 1
             row = dict(round=r + 1, beta=beta, episodes=len(episodes), env_steps=state["env_steps"],
-                       expert_labels=state["expert_steps"], pool_steps=int(sum(len(e["label"]) for e in pool)),
+                       expert_labels=state["expert_steps"], relabelled_steps=relabelled_steps, pool_steps=int(sum(len(e["label"]) for e in pool)),
                        disagreement_before_fit=before, loss=loss, validation_success=val, validation_spl=val_spl,
                        check_success=(float(np.mean([e["success"] for e in checks])) if checks else None),
                        check_collision=(float(np.mean([e["collision"] for e in checks])) if checks else None),

@@ -25,10 +25,9 @@ case "$mesa" in 2[4-9].*|[3-9][0-9].*) ;; *) echo "setup: mesa-vulkan-drivers $m
 vulkaninfo --summary 2>/dev/null | grep -q llvmpipe || { echo "setup: Vulkan does not list llvmpipe" >&2; exit 1; }
 
 # --- python ---
-pip_install() {  # quiet unless it fails; this machine's notes about local mirrors are noise
+pip_install() {  # quiet unless it fails: on success the log is setuptools' notes on the data folders
   local log; log=$(mktemp)
   if ! "$VENV/bin/python" -m pip install -q "$@" >"$log" 2>&1; then cat "$log" >&2; rm -f "$log"; return 1; fi
-  grep -v "^WARNING: Location" "$log" || true
   rm -f "$log"
 }
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"

@@ -201,9 +201,9 @@ def reproduce(cfg: ReproduceConfig) -> dict:
                 new_files.append(path)
                 print(f"{folder:22s} {task:24s} {split:8s} {format_summary(summary)}", flush=True)
     # cells not re-evaluated here come from the shipped results files
-    shipped = [p for d in sorted(SHIPPED_RESULTS.iterdir()) if d.is_dir()
-               for p in sorted(d.glob("*.jsonl")) if (d.name, p.name) not in evaluated] if SHIPPED_RESULTS.is_dir() else []
-    built = tables.build(shipped + new_files, out, require_complete=not cfg.quick)
+    shipped_files = [p for d in sorted(SHIPPED_RESULTS.iterdir()) if d.is_dir()
+                     for p in sorted(d.glob("*.jsonl")) if (d.name, p.name) not in evaluated] if SHIPPED_RESULTS.is_dir() else []
+    built = tables.build(shipped_files + new_files, out, require_complete=not cfg.quick)
     # the paper-recipe models' logs (Figs. 5-6), the global ablation's (if it ships) after the four regions
     model_dirs = sorted((p for p in shipped.models("lstm_ppo").iterdir() if p.is_dir()), key=lambda p: (p.name == "global", p.name))
     logs = {d.name: figures.read_training_log(d) for d in model_dirs if (d / "episodes.jsonl").is_file()}

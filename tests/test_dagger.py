@@ -157,7 +157,7 @@ def test_unknown_option_is_refused():
         dagger.config_from_dict({"rounds": 2, "epoch": 3})
 
 
-def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
+def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
     from factorynav.baselines.dagger.agent import LSTMDaggerAgent
 
     cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=4, episodes_per_round=2,
@@ -230,6 +230,15 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path):
     with pytest.raises(FileNotFoundError, match="needs the whole pool"):
         shutil.rmtree(tmp_path / "run" / "data" / "round_01")
         refit.refit(dataclasses.replace(rc, run_dir=str(tmp_path / "refit2")))
+    # a resume without a round's data (a new machine) says so, and its log counts the smaller pool
+    capsys.readouterr()
+    dagger.train(dataclasses.replace(cfg, rounds=5, validation_episodes=3, lr=1e-4))
+    assert "resuming without the data of 1 of 4 rounds ([1]" in capsys.readouterr().out
+    kept = [dagger.round_data(tmp_path / "run" / "data", k) for k in range(5)]
+    assert kept[1] is None and all(kept[k] is not None for k in (0, 2, 3, 4))
+    row = json.loads((tmp_path / "run" / "log.jsonl").read_text().splitlines()[-1])
+    assert row["round"] == 5
+    assert row["pool_steps"] == sum(len(e["label"]) for k in (0, 2, 3, 4) for e in dagger._load_round(kept[k]))
 
 
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):

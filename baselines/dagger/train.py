@@ -25,7 +25,8 @@ which labels every state the student visits. Each round:
 Collection and validation run in `workers` processes. After every round the run writes `last.pt`
 (network, optimizer, counters, RNG state) and the round's data (`data/round_NN/`, memory-mapped when read) atomically; a
 killed run resumes at the last finished round with the log cut back to it. A resume on a machine
-without the data folder (only the committed checkpoint) continues with an empty pool.
+without the data folder (only the committed checkpoint) continues with the rounds it finds (none:
+an empty pool), says which are missing, and its log's `pool_steps` shows what each fit saw.
 """
 
 from __future__ import annotations
@@ -406,10 +407,17 @@ def train(cfg: DaggerConfig) -> dict:
     if not rescore and (_stopped_by_rule(state, cfg) or state["round"] >= cfg.rounds):
         return state  # finished; a run that only ran out of rounds goes on when given more (--rounds)
     pool: list[dict] = []
+    missing = []
     for k in range(state["round"]):
         f = round_data(run_dir / "data", k)
-        if f is not None:
+        if f is None:
+            missing.append(k)
+        else:
             pool += _load_round(f)
+    if missing:  # DAgger's guarantee is for the whole aggregate: say plainly that this fit sees less
+        print(f"resuming without the data of {len(missing)} of {state['round']} rounds ({missing}; "
+              f"not in {run_dir / 'data'}): the pool restarts from what is there, and every log row from "
+              f"here on counts it in pool_steps", flush=True)
     episodes_path = _training_episodes(cfg, run_dir)
     n_train = len(episodes_for(cfg.task, "train", episodes_path or DEFAULT_EPISODES_PATH))
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))

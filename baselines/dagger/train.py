@@ -169,8 +169,8 @@ def relabelled(poses: np.ndarray, prev_velocity: np.ndarray, target, expert, env
     from factorynav.tasks.nav_env import eq2_reward
     from factorynav.tasks.observations import target_polar
 
-    if env._reward_mode not in ("dense", "normalized_dense"):
-        raise ValueError(f"relabelling recomputes eq. (2); the env's reward mode is {env._reward_mode!r}")
+    if env.reward_mode not in ("dense", "normalized_dense"):
+        raise ValueError(f"relabelling recomputes eq. (2); the env's reward mode is {env.reward_mode!r}")
     goal = np.tile(np.asarray(target, dtype=np.float64), (len(poses), 1))
     polar = target_polar(np, poses, goal)
     arrived = np.nonzero(polar[:, 0] < env.task.arrival_radius)[0]

@@ -167,3 +167,19 @@ def test_latex_escapes_both_agent_marks():
     tex = tables.to_latex(["agent", "region 1"], [["oracle †", "100.0 %"], ["distributed_lstm_dagger ‡", "90.0 %"]], "c")
     assert r"oracle $^\dagger$" in tex and r"distributed\_lstm\_dagger $^\ddagger$" in tex
     assert "†" not in tex and "‡" not in tex
+
+
+def test_every_shipped_results_file_was_made_with_the_weights_that_ship(monkeypatch):
+    """A model replaced without re-running its results would leave the board quoting old weights:
+    every shipped results file's agent must rebuild here with the same version and checkpoint hash."""
+    from factorynav import shipped
+    from factorynav.leaderboard.verify import VerifyError, rebuild_agent
+
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # checkpoint kwargs are repository paths
+    stale = []
+    for f in sorted(shipped.RESULTS.rglob("*.jsonl")):
+        try:
+            rebuild_agent(rio.read_run(f).header)
+        except VerifyError as e:
+            stale.append(f"{f.relative_to(shipped.RESULTS)}: {e}")
+    assert not stale, "\n".join(stale)

@@ -350,3 +350,40 @@ def test_a_shipped_models_command_rebuilds_its_config_network_included(tmp_path)
     assert parse_config(args) == cfg
     with pytest.raises(SystemExit):
         parse_config(["--net-std-units", "metres"])
+
+
+def test_acting_step_gives_the_same_actions_and_restores_onednn():
+    from factorynav.baselines.lstm_ppo.model import acting_step
+
+    torch.manual_seed(0)
+    net = LocalRegionNet()
+    x = {k: v[0] for k, v in preprocess(_fake_obs(1, 2, np.random.default_rng(1))).items()}
+    start, state = torch.zeros(1, 2, dtype=torch.bool), net.initial_state(2)
+    with torch.no_grad():
+        want = net.heads(net.unroll({k: v[None] for k, v in x.items()}, start, state)[0][0])[0].mean
+    before = torch.backends.mkldnn.enabled
+    with acting_step():
+        assert not torch.backends.mkldnn.enabled and not torch.is_grad_enabled()
+        got = net.heads(net.unroll({k: v[None] for k, v in x.items()}, start, state)[0][0])[0].mean
+    assert torch.allclose(got, want, atol=1e-6)
+    with pytest.raises(RuntimeError), acting_step():
+        raise RuntimeError("an env failed mid-rollout")
+    assert torch.backends.mkldnn.enabled == before and torch.is_grad_enabled()
+
+
+def test_cpu_budget_reports_each_part_and_the_ceiling_they_imply(capsys):
+    import re
+
+    from factorynav.baselines.lstm_ppo import cpu_budget
+
+    cpu_budget.main(["--env-steps", "30", "--acting-calls", "5", "--updates", "1", "--cores", "2"])
+    out = capsys.readouterr().out
+    parts = [float(v) for v in re.search(r"env step ([\d.]+), acting ([\d.]+), PPO update ([\d.]+); total ([\d.]+)",
+                                         out).groups()]
+    assert all(v > 0 for v in parts) and abs(sum(parts[:3]) - parts[3]) < 0.02
+    ceiling = int(re.search(r"all busy: (\d+) env steps/s", out).group(1))
+    assert abs(ceiling - 2000 / parts[3]) <= 1
+    for bad in (["--updates", "0"], ["--task", "FactoryNav-Region9-v0"]):
+        with pytest.raises(SystemExit):
+            cpu_budget.main(bad)
+    assert "accepted: FactoryNav-Region1-v0" in capsys.readouterr().err

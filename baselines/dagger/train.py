@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, preprocess
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
@@ -134,7 +134,7 @@ def _collect_episode(job: dict) -> dict:
         label = expert.action(x, y, yaw, target)
         action = label
         if net is not None:
-            with torch.no_grad():
+            with acting_step():
                 feat, state = net.unroll(preprocess({k: np.asarray(v)[None, None] for k, v in obs.items()}),
                                          torch.zeros(1, 1, dtype=torch.bool), state)
                 student = net.heads(feat[0])[0].mean[0].numpy().astype(np.float32)

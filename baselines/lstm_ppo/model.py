@@ -12,6 +12,7 @@ About 0.55 M parameters (`count_parameters`); the 2.2 M version in shared/facts.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,6 +119,23 @@ class LocalRegionNet(nn.Module):
         mean = self.action_low + span * (torch.tanh(self.mean(feat)) + 1)
         std = self.log_std.exp() * (span if self.cfg.std_units == "normalised" else 1.0)
         return torch.distributions.Normal(mean, std.expand_as(mean)), self.value(feat).squeeze(-1)
+
+
+@contextlib.contextmanager
+def acting_step():
+    """No-grad context for a trainer's per-step acting (batch 1-2, one time step) on the CPU.
+
+    oneDNN's per-call setup dominates at that size (measured, one thread, two envs: LSTM step
+    0.29 -> 0.12 ms, depth CNN 0.14 -> 0.09 ms, a whole acting step 1.5 -> 1.1 ms without it), while
+    the PPO update (minibatches of 32-step chunks) is 2x faster with it, so only acting turns it off. The agents keep
+    the default: shipped results must re-run to the same records (`factorynav verify`)."""
+    was = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False  # not flags(): that warns about Intel-GPU TF32 on every call
+    try:
+        with torch.no_grad():
+            yield
+    finally:
+        torch.backends.mkldnn.enabled = was
 
 
 def count_parameters(model: nn.Module) -> int:

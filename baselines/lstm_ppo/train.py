@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
-from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, preprocess
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.baselines.lstm_ppo.recurrent_batches import (chunk_starts, compute_gae, gather, gather_state,
                                                    minibatches)
 from factorynav.baselines.lstm_ppo.shaping import GeodesicShaping
@@ -232,7 +232,7 @@ def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", s
         lstm = (run.lstm[0] * keep, run.lstm[1] * keep)
         buf["h"].append(lstm[0])
         buf["c"].append(lstm[1])
-        with torch.no_grad():
+        with acting_step():
             feat, run.lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool), lstm)
             dist, value = net.heads(feat[0])
             action = dist.sample()
@@ -263,7 +263,7 @@ def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", s
         run.prev_done = done & valid
         run.truncated = torch.as_tensor(trunc & ~term & valid)
         state["global_step"] += int(valid.sum())
-    with torch.no_grad():  # V of the observation after the rollout, for GAE (and a cut at its end)
+    with acting_step():  # V of the observation after the rollout, for GAE (and a cut at its end)
         x = preprocess(run.obs)
         keep = (~run.start_next).float().view(1, -1, 1)
         feat, _ = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool),

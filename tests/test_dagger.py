@@ -329,3 +329,16 @@ def test_a_path_relabelled_with_its_own_target_is_the_recorded_episode_and_copie
     assert np.shares_memory(pool[1]["rgb"], pool[0]["rgb"]) and len(pool[1]["rgb"]) == n  # views, not copies
     np.testing.assert_array_equal(pool[1]["label"], episode["relabels"][0]["label"])
     assert dagger.disagreement(LocalRegionNet(cfg.net).eval(), pool, cfg) > 0  # the fit reads copies like any episode
+
+
+def test_fine_tune_cli_checks_lr_regions_and_a_missing_run(tmp_path, capsys):
+    from factorynav.baselines.dagger import fine_tune
+
+    with pytest.raises(SystemExit):
+        fine_tune.main(["--lr", "0"])
+    assert "--lr must be a positive number" in capsys.readouterr().err
+    assert fine_tune.main(["--regions", "9", "--gate-only"]) == 2
+    assert "unknown regions [9]" in capsys.readouterr().err
+    # the gate alone ships nothing and needs a finished run
+    assert fine_tune.main(["--regions", "4", "--gate-only", "--run-root", str(tmp_path)]) == 2
+    assert "parent.pt is missing: run the fine-tuning of region 4 first" in capsys.readouterr().err

@@ -156,19 +156,31 @@ def main(argv=None) -> int:
     p.add_argument("--run-root", default="runs/ppo_ft")
     p.add_argument("--ship", action="store_true", help="afterwards copy the best models into shipped/models")
     p.add_argument("--ship-only", action="store_true", help="only gate and ship the finished runs")
+    p.add_argument("--gate-only", action="store_true", help="only run the validation gate of the finished runs "
+                   "and print it (ships nothing)")
     p.add_argument("--workers", type=int, default=2, help="evaluation processes of the validation gate")
+    p.add_argument("--lr", type=float, default=FINE_TUNE["lr"], help=f"learning rate (default {FINE_TUNE['lr']})")
     args = p.parse_args(argv)
+    if not args.lr > 0:
+        p.error(f"--lr must be a positive number, got {args.lr}")
     try:
         regions = [int(r) for r in args.regions.split(",")]
         bad = [r for r in regions if r not in fp.REGION_BY_INDEX]
         if bad:
             raise ValueError(f"unknown regions {bad}; accepted: {sorted(fp.REGION_BY_INDEX)}")
-        if not args.ship_only:
+        if not (args.ship_only or args.gate_only):
             from factorynav.baselines.lstm_ppo.train import TrainConfig, train
 
             for r in regions:  # one after another: each run already keeps two env processes busy
-                train(TrainConfig(**run_config(r, Path(args.run_root))))
-        if args.ship or args.ship_only:
+                train(TrainConfig(**run_config(r, Path(args.run_root), lr=args.lr)))
+        if args.gate_only:
+            for r in regions:
+                gate = validation_gate(r, Path(args.run_root), workers=args.workers)
+                print(f"region {r}: " + ", ".join(
+                    f"{side.replace('_', '-')} {g['success']:.0%} success, SPL {g['spl']:.3f}, {g['collision']:.0%} "
+                    f"collisions" for side, g in gate.items() if side != "ships") + f" -> the {gate['ships']} model wins",
+                      flush=True)
+        elif args.ship or args.ship_only:
             for r in regions:
                 gate = validation_gate(r, Path(args.run_root), workers=args.workers)
                 meta = ship(r, Path(args.run_root), gate=gate)

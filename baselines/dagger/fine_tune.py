@@ -173,20 +173,19 @@ def main(argv=None) -> int:
 
             for r in regions:  # one after another: each run already keeps two env processes busy
                 train(TrainConfig(**run_config(r, Path(args.run_root), lr=args.lr)))
-        if args.gate_only:
+        if args.ship or args.ship_only or args.gate_only:
             for r in regions:
                 gate = validation_gate(r, Path(args.run_root), workers=args.workers)
-                print(f"region {r}: " + ", ".join(
-                    f"{side.replace('_', '-')} {g['success']:.0%} success, SPL {g['spl']:.3f}, {g['collision']:.0%} "
-                    f"collisions" for side, g in gate.items() if side != "ships") + f" -> the {gate['ships']} model wins",
-                      flush=True)
-        elif args.ship or args.ship_only:
-            for r in regions:
-                gate = validation_gate(r, Path(args.run_root), workers=args.workers)
-                meta = ship(r, Path(args.run_root), gate=gate)
-                print(f"region {r}: validation parent {gate['parent']['success']:.0%}, fine-tuned "
-                      f"{gate['fine_tuned']['success']:.0%}: ships the {gate['ships'].replace('_', '-')} model "
-                      f"(update {meta['best_update']})", flush=True)
+                if args.gate_only:
+                    print(f"region {r}: " + ", ".join(
+                        f"{side.replace('_', '-')} {g['success']:.0%} success, SPL {g['spl']:.3f}, {g['collision']:.0%} "
+                        f"collisions" for side, g in gate.items() if side != "ships") + f" -> the {gate['ships']} model wins",
+                          flush=True)
+                else:
+                    meta = ship(r, Path(args.run_root), gate=gate)
+                    print(f"region {r}: validation parent {gate['parent']['success']:.0%}, fine-tuned "
+                          f"{gate['fine_tuned']['success']:.0%}: ships the {gate['ships'].replace('_', '-')} model "
+                          f"(update {meta['best_update']})", flush=True)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"fine_tune: error: {e}", file=sys.stderr)
         return 2

@@ -19,30 +19,31 @@ import time
 import numpy as np
 import torch
 
-from factorynav.baselines.lstm_ppo.model import LocalRegionNet, acting_step, preprocess
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
 from factorynav.baselines.lstm_ppo.recurrent_batches import chunk_starts, compute_gae
-from factorynav.baselines.lstm_ppo.train import Rollout, TrainConfig, ppo_update
+from factorynav.baselines.lstm_ppo.train import Rollout, TrainConfig, act, ppo_update
 
 
 def env_step_cpu_ms(task: str, steps: int, seed: int = 0) -> tuple[float, float, int]:
     """(CPU ms per step, CPU ms per reset, resets) for random velocity commands on the train split."""
     from factorynav.tasks import make_env
+    from factorynav.tasks.episodes import episodes_for
 
-    env = make_env(task, split="train")
+    env, episodes = make_env(task, split="train"), len(episodes_for(task, "train"))
     rng = np.random.default_rng(seed)
     low, high = env.action_space.low, env.action_space.high
-    obs, _ = env.reset(seed=seed, options={"episode_index": 0})
+    env.reset(seed=seed, options={"episode_index": 0})
     for _ in range(20):  # the first frames compile shaders
         env.step(rng.uniform(low, high).astype(np.float32))
     step_s = reset_s = 0.0
     resets = 0
     for i in range(steps):
         t = time.process_time()
-        obs, _r, term, trunc, _ = env.step(rng.uniform(low, high).astype(np.float32))
+        _obs, _r, term, trunc, _ = env.step(rng.uniform(low, high).astype(np.float32))
         step_s += time.process_time() - t
         if term or trunc:
             t = time.process_time()
-            obs, _ = env.reset(options={"episode_index": i % 40})
+            env.reset(options={"episode_index": i % episodes})
             reset_s += time.process_time() - t
             resets += 1
     env.close()
@@ -59,23 +60,19 @@ def _fake_observation(n: int) -> dict:
 
 
 def acting_cpu_ms(cfg: TrainConfig, calls: int) -> float:
-    """CPU ms per env step of one acting step for `num_envs` envs (preprocess, CNNs, LSTM, heads, sample)."""
+    """CPU ms per env step of `collect_rollout`'s acting for `num_envs` envs (preprocess, `act`, log-prob)."""
     net, n = LocalRegionNet(cfg.net), cfg.num_envs
-    obs, state, start = _fake_observation(n), net.initial_state(n), torch.zeros(1, n, dtype=torch.bool)
+    obs, state = _fake_observation(n), net.initial_state(n)
 
-    def act():
-        nonlocal state
-        with acting_step():
-            x = preprocess(obs)
-            feat, state = net.unroll({k: v[None] for k, v in x.items()}, start, state)
-            dist, _value = net.heads(feat[0])
-            a = dist.sample()
-            dist.log_prob(a).sum(-1)
+    def step(state):
+        dist, _value, action, state = act(net, preprocess(obs), state)
+        dist.log_prob(action).sum(-1)
+        return state
 
-    act()
+    state = step(state)
     t = time.process_time()
     for _ in range(calls):
-        act()
+        state = step(state)
     return (time.process_time() - t) / calls / n * 1e3
 
 

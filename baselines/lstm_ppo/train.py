@@ -218,6 +218,15 @@ class EnvsInProgress:
     recent: deque  # success of the last 100 training episodes
 
 
+def act(net, x: dict, lstm):
+    """One acting step for N envs from preprocessed inputs: (policy, value, sampled action, LSTM state)."""
+    n = x["vec"].shape[0]
+    with acting_step():
+        feat, lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, n, dtype=torch.bool), lstm)
+        dist, value = net.heads(feat[0])
+        return dist, value, dist.sample(), lstm
+
+
 def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", state: dict,
                     cfg: "TrainConfig") -> Rollout:
     """Act for T steps in N envs; finished episodes are logged in `state` and the next training
@@ -232,10 +241,7 @@ def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", s
         lstm = (run.lstm[0] * keep, run.lstm[1] * keep)
         buf["h"].append(lstm[0])
         buf["c"].append(lstm[1])
-        with acting_step():
-            feat, run.lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, N, dtype=torch.bool), lstm)
-            dist, value = net.heads(feat[0])
-            action = dist.sample()
+        dist, value, action, run.lstm = act(net, x, lstm)
         if cfg.bootstrap_truncation and buf["reward"]:
             # this step's input is the last observation of an env cut at the time limit one step
             # ago (its reset comes now), with that episode's LSTM state: value = V(s_T)

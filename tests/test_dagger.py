@@ -66,6 +66,28 @@ def test_expert_heads_where_the_oracle_planner_goes(expert, occupancy):
     assert n >= 30 and agree / n >= 0.9, (agree, n)
 
 
+def test_cautious_expert_slows_only_near_obstacles(expert, occupancy):
+    """`slow_clearance` cuts the speed label where the robot is close to an obstacle and leaves it
+    unchanged in the open; the turn label never changes."""
+    cautious = CostToGoExpert(occupancy, slow_clearance=0.5)
+    e = ep.episodes_for("FactoryNav-Region1-v0", "train")[0]
+    rng = np.random.default_rng(1)
+    near = far = 0
+    while near < 20 or far < 20:
+        x, y, yaw = rng.uniform(-24, -1), rng.uniform(1, 24), rng.uniform(-3, 3)
+        c = occupancy.clearance_at(x, y)
+        if c < 0.25:
+            continue
+        a, b = expert.action(x, y, yaw, e["target"]), cautious.action(x, y, yaw, e["target"])
+        assert b[1] == a[1]
+        if c >= 0.5:
+            assert b[0] == a[0]
+            far += 1
+        elif c <= 0.4 and a[0] > 0.1:
+            assert 0.4 * a[0] <= b[0] < 0.8 * a[0], (c, a, b)
+            near += 1
+
+
 def test_expert_labels_any_pose_fast(expert, occupancy):
     e = ep.episodes_for("FactoryNav-Region2-v0", "train")[0]
     expert.field(e["target"])  # one Dijkstra per target, then lookups

@@ -5,7 +5,10 @@ For each target one Dijkstra runs *from the target* over the oracle's clearance-
 next step towards it: a cost-to-go field). An action for a pose then costs walking that pointer
 chain 1.2 m ahead: the expert aims at the farthest point 0.2-1.2 m down the chain whose straight
 segment from the robot keeps `min_clearance`, and steers there by pure pursuit, slowing to a stop
-as the heading error reaches `stop_heading_error`.
+as the heading error reaches `stop_heading_error`. With `slow_clearance` set it also slows where
+the robot's own clearance is below that (down to `min_speed_share` of full speed at contact): a
+student that copies it imperfectly then grazes obstacles slower and less often, at no cost in SPL
+(which counts path length, not time).
 
 It is the teacher of the DAgger recipe (`factorynav.baselines.dagger.train`) and, as the agent
 `expert` †, can be evaluated like any other.
@@ -22,6 +25,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from factorynav.baselines.oracle import ClearancePlanner
 from factorynav.benchmark.agents import Agent, register_agent
+from factorynav.tasks.factory_plan import ROBOT_RADIUS
 from factorynav.tasks.robot import ACTION_HIGH
 
 
@@ -65,10 +69,12 @@ class CostToGoExpert:
     """Action labels for (pose, target): `action(x, y, yaw, target)`; fields are cached per target."""
 
     def __init__(self, occupancy, min_clearance: float = 0.34, ahead: tuple[float, float] = (0.2, 1.2),
-                 turn_gain: float = 2.5, stop_heading_error: float = 0.7, cache_size: int = 256):
+                 turn_gain: float = 2.5, stop_heading_error: float = 0.7, slow_clearance: float | None = None,
+                 min_speed_share: float = 0.4, cache_size: int = 256):
         self.planner = ClearancePlanner(occupancy)
         self.occ = occupancy
         self.min_clearance, self.ahead = min_clearance, ahead
+        self.slow_clearance, self.min_speed_share = slow_clearance, min_speed_share
         self.turn_gain, self.stop_heading_error = turn_gain, stop_heading_error
         self._fields: OrderedDict[tuple[float, float], CostToGoField] = OrderedDict()
         self._cache_size = cache_size
@@ -108,6 +114,9 @@ class CostToGoExpert:
         w = float(np.clip(self.turn_gain * err, -ACTION_HIGH[1], ACTION_HIGH[1]))
         slow = max(0.0, 1.0 - abs(err) / self.stop_heading_error)
         v = float(ACTION_HIGH[0]) * slow * min(1.0, 0.5 + math.dist((x, y), target))
+        if self.slow_clearance is not None:
+            room = (float(self.occ.clearance_at(x, y)) - ROBOT_RADIUS) / (self.slow_clearance - ROBOT_RADIUS)
+            v *= self.min_speed_share + (1 - self.min_speed_share) * min(1.0, max(0.0, room))
         return np.array([v, w], dtype=np.float32)
 
 

@@ -65,6 +65,8 @@ class DaggerConfig:
     fit_samples_per_round: int = 300_000
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
+    expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
+    expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
     batch_episodes: int = 16
     window: int = 32
@@ -104,7 +106,8 @@ def _worker_init(cfg_dict: dict, episodes_path: str | None) -> None:
     _W.update(cfg=cfg, version=None, net=LocalRegionNet(cfg.net).eval(),
               train_env=make_env(cfg.task, split="train", episodes_path=episodes_path, **kw),
               val_env=make_env(cfg.task, split="validation", **kw))
-    _W["expert"] = CostToGoExpert(_W["train_env"].unwrapped.occupancy)
+    _W["expert"] = CostToGoExpert(_W["train_env"].unwrapped.occupancy, min_clearance=cfg.expert_min_clearance,
+                                  slow_clearance=cfg.expert_slow_clearance or None)
     _W["train_targets"] = sorted({tuple(e["target"]) for e in _W["train_env"].unwrapped.episodes})
 
 

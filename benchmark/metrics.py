@@ -88,6 +88,42 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (0.0 if successes == 0 else max(0.0, centre - half), 1.0 if successes == n else min(1.0, centre + half))
 
 
+def clustered_wilson_interval(successes, clusters, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95 % Wilson interval of a success rate whose episodes come in clusters (here: episodes that
+    share a target), from the effective sample size n / deff.
+
+    The Wilson interval treats every episode as independent, but a split's 100 episodes share some
+    40 targets, and an agent tends to fail a hard target in all its episodes. The design effect deff
+    is the cluster-robust variance of the success rate (between-cluster, with the k / (k - 1)
+    correction) over the binomial one; it is never taken below 1 (the interval is never narrower
+    than Wilson's), and is 1 where every episode succeeded or every one failed (no variance to
+    compare). Kish's effective sample size with a Wilson interval, as in Korn & Graubard (1998)."""
+    successes, clusters = [bool(s) for s in successes], list(clusters)
+    n = len(successes)
+    if n != len(clusters):
+        raise ValueError(f"{n} successes but {len(clusters)} cluster labels")
+    if n == 0:
+        return (float("nan"), float("nan"))
+    k_total = sum(successes)
+    p = k_total / n
+    groups: dict = {}
+    for s, c in zip(successes, clusters):
+        hit, size = groups.get(c, (0, 0))
+        groups[c] = (hit + s, size + 1)
+    k = len(groups)
+    deff = 1.0
+    if 0 < k_total < n and k > 1:
+        robust = k / (k - 1) * sum((hit - p * size) ** 2 for hit, size in groups.values()) / n ** 2
+        deff = max(1.0, robust / (p * (1 - p) / n))
+    n_eff = n / deff
+    if k_total in (0, n):
+        return wilson_interval(k_total, n, z)
+    # Wilson's formula with a fractional count: the same centre and width as for n_eff trials
+    centre = (p + z * z / (2 * n_eff)) / (1 + z * z / n_eff)
+    half = z * math.sqrt(p * (1 - p) / n_eff + z * z / (4 * n_eff * n_eff)) / (1 + z * z / n_eff)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
 def summarize(records: Records) -> dict:
     out = {name: fn(records) for name, fn in METRICS.items()}
     k = sum(bool(r["success"]) for r in records)

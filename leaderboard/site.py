@@ -121,13 +121,19 @@ def build_site(built: dict, out_dir: str | Path, figures: dict[str, str | Path] 
             "<p>Map-less visual navigation of a mobile robot in a four-region factory (RGB-D, the target's "
             "polar coordinates, continuous velocity). Rows are agents; † marks privileged agents (they see "
             "the map and their pose), ‡ agents that see their pose and the target's position but no map. "
-            "The paper's row is its Table I. 95 % Wilson intervals are in the bar charts. "
+            "The paper's row is its Table I. 95 % Wilson intervals are in the bar charts; the failures table "
+            "counts failed episodes by target, with an interval that treats a target's episodes as a cluster. "
             '<a href="#submit">How to submit</a>.</p>']
     for split, split_name in tables.SPLITS.items():
         for metric, metric_name in tables.TABLE_METRICS.items():
             head, rows = tables.table(runs, metric, split)
             body.append(f"<h2>{html.escape(metric_name[0].upper() + metric_name[1:])}, {html.escape(split_name)}</h2>")
             body.append(_table_html(head, rows, metric, split, link))
+    head, rows = tables.failure_table(runs, "heldout")
+    body.append("<h2>Failures by target, held-out targets</h2><table class=\"failures\"><thead><tr>"
+                + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr></thead><tbody>"
+                + "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
+                + "</tbody></table>")
     for caption, src in (figures or {}).items():
         src = Path(src)
         if src.is_file():
@@ -150,10 +156,13 @@ def build_site(built: dict, out_dir: str | Path, figures: dict[str, str | Path] 
         rows = []
         for h in sorted(mine, key=lambda h: (h["split"], h["task"])):
             recs = runs[(label, h["split"], h["task"])]
-            lo, hi = metrics.wilson_interval(sum(bool(r["success"]) for r in recs), len(recs))
+            ok = [bool(r["success"]) for r in recs]
+            lo, hi = metrics.wilson_interval(sum(ok), len(recs))
+            clo, chi = metrics.clustered_wilson_interval(ok, tables.targets_of(recs, h["task"], h["split"]))
             a = h["agent"]
             rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in (
                 h["task"], h["split"], len(recs), f"{100 * metrics.success_rate(recs):.1f} % [{100 * lo:.0f}, {100 * hi:.0f}]",
+                f"[{100 * clo:.0f}, {100 * chi:.0f}]",
                 f"{metrics.spl(recs):.3f}", f"{100 * metrics.collision_rate(recs):.1f} %", a["version"],
                 (a.get("checkpoint_hash") or "—")[:16], h["code_revision"][:12], h["date"][:10],
                 f"✓ {len(h['verification']['episodes_verified'])} episodes" if h.get("verification") else "—")) + "</tr>")
@@ -162,7 +171,7 @@ def build_site(built: dict, out_dir: str | Path, figures: dict[str, str | Path] 
                 f"<p>agent <code>{html.escape(spec['name'])}</code>, spec <code>{html.escape(str(spec.get('spec', spec['name'])))}</code>, "
                 f"version {html.escape(str(spec['version']))}, kwargs <code>{html.escape(str(spec.get('kwargs', {})))}</code></p>",
                 '<table class="runs"><thead><tr>' + "".join(f"<th>{c}</th>" for c in (
-                    "task", "split", "episodes", "success [95 % CI]", "SPL", "collisions", "version",
+                    "task", "split", "episodes", "success [95 % CI]", "95 % CI by target", "SPL", "collisions", "version",
                     "checkpoint hash", "code revision", "date", "verified")) + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>"]
         fig = _geodesic_figure(runs, label, out / "agents" / f"{slug(label)}_geodesic.png")
         if fig:

@@ -47,6 +47,24 @@ def test_wilson_interval_matches_published_values():
         metrics.wilson_interval(11, 10)
 
 
+def test_clustered_interval_widens_only_when_failures_share_a_target():
+    ok = [True] * 90 + [False] * 10
+    # one episode per target: nothing but the k / (k - 1) small-sample factor (1 % here)
+    assert metrics.clustered_wilson_interval(ok, range(100)) == pytest.approx(metrics.wilson_interval(90, 100), rel=0.002)
+    # one failure on each of ten targets of ten episodes: no between-target variance, Wilson itself
+    spread = [i % 10 for i in range(100)]
+    lo_s, hi_s = metrics.clustered_wilson_interval(ok, spread)
+    # the ten failures all on one target of ten episodes: a much smaller effective sample
+    one = [i // 10 for i in range(100)]
+    lo_c, hi_c = metrics.clustered_wilson_interval(ok, one)
+    lo_w, hi_w = metrics.wilson_interval(90, 100)
+    assert (lo_s, hi_s) == pytest.approx((lo_w, hi_w)) and lo_c < lo_w and hi_c > hi_w
+    assert (round(lo_c, 3), round(hi_c, 3)) == (0.577, 0.983)  # deff 11.1 -> n_eff 9
+    assert metrics.clustered_wilson_interval([True] * 5, "aabbc") == metrics.wilson_interval(5, 5)
+    with pytest.raises(ValueError, match="cluster labels"):
+        metrics.clustered_wilson_interval(ok, range(99))
+
+
 def test_summary_counts():
     recs = [dict(success=True, collision=False, timeout=False, steps=10, wall_time_s=1.0, geodesic_distance=5.0,
                  path_length=5.0, error=None),

@@ -86,6 +86,28 @@ def test_table_builder_reproduces_the_expected_tables(results_dir, tmp_path):
     assert (tmp_path / "out" / "figures" / "success_heldout.png").stat().st_size > 10_000
 
 
+def test_failure_table_counts_failures_per_target_from_the_episodes_file(results_dir, tmp_path):
+    built = tables.build(sorted(results_dir.rglob("*.jsonl")), tmp_path / "out")
+    task = "FactoryNav-Region1-v0"
+    episodes = ep.episodes_for(task, "heldout")
+    failed = {}  # alpha fails every episode from index 90 on (write_results)
+    for e in episodes[90:]:
+        failed[e["target_id"]] = failed.get(e["target_id"], 0) + 1
+    episodes_of = {t: sum(e["target_id"] == t for e in episodes) for t in failed}
+    head, rows = tables.failure_table(built["runs"], "heldout")
+    row = next(r for r in rows if r[:2] == ["alpha", task])
+    targets = {e["target_id"] for e in episodes}
+    assert row[2] == "90.0 %" and row[3] == "82.6–94.5 %"
+    assert row[5] == f"{len(failed)} of {len(targets)}"
+    worst = max(failed, key=lambda t: (failed[t], failed[t] / episodes_of[t]))
+    assert row[6].startswith(f"{worst} {failed[worst]}/{episodes_of[worst]}")
+    lo = float(row[4].split("–")[0])
+    assert lo <= 82.6  # the interval by target is never narrower than Wilson's
+    assert next(r for r in rows if r[0] == "beta †")[5].startswith("0 of") and "## Failures by target" in \
+        (tmp_path / "out" / "LEADERBOARD.md").read_text()
+    assert (tmp_path / "out" / "tables" / "failures_heldout.csv").read_text().startswith("agent,task,success")
+
+
 def test_tampered_results_are_rejected_with_a_reason(results_dir, tmp_path):
     src = results_dir / "alpha" / "FactoryNav-Region1-v0-heldout.jsonl"
     lines = src.read_text().splitlines()

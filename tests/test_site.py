@@ -61,6 +61,9 @@ def test_front_page_tables_hold_the_results_numbers(site, browser, tmp_path):
     cell = heldout.find_element(By.CSS_SELECTOR, 'td[data-task="FactoryNav-Region1-v0"]')
     assert cell.text == "90.0 %"  # alpha's 90 of 100 in the results file
     assert "paper (Table I)" in heldout.text and "95.0 %" in heldout.text
+    failures = browser.find_element(By.CSS_SELECTOR, "table.failures")
+    got = [[td.text for td in tr.find_elements(By.TAG_NAME, "td")] for tr in failures.find_elements(By.CSS_SELECTOR, "tbody tr")]
+    assert got == tables.failure_table(built["runs"], "heldout")[1] and len(got) == 10  # two agents, five tasks
     img = browser.find_element(By.CSS_SELECTOR, "img")
     assert browser.execute_script("return arguments[0].naturalWidth", img) > 100  # the bar chart loads from disk
     assert browser.save_screenshot(str(tmp_path / "front.png"))

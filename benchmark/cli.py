@@ -11,6 +11,7 @@
     factorynav benchmark --agent A           evaluate on all five tasks and both splits
     factorynav validate FILE...              check results files against the schema, episodes and task
     factorynav verify FILE...                re-run a sample (or --all) of results files' episodes and compare
+    factorynav draw-paths FILE               top-down paths of a results file's failed (or chosen) episodes
     factorynav reproduce                     the main job: Table I and every artefact from the shipped models
     factorynav retrain --dry-run             every learned model from scratch (four resumable steps)
     factorynav curves RUN...                 training curves (cf. Fig. 5 and 6) of training runs
@@ -327,6 +328,32 @@ def cmd_verify(args) -> None:
         raise CliError(f"{len(failed)} of {len(args.files)} results files not verified: {which}")
 
 
+def cmd_draw_paths(args) -> None:
+    from factorynav.benchmark.results import ResultsError, validate_file
+    from factorynav.leaderboard import paths
+
+    if args.columns < 1:
+        raise CliError(f"--columns must be at least 1, got {args.columns}")
+    episodes = _parse_int_list(args.episodes, "--episodes") if args.episodes else None
+    _writable_file(Path(args.out), "--out")
+    try:
+        header, driven = paths.drive(args.file, episodes)
+    except (ResultsError, OSError) as e:
+        raise CliError(f"cannot draw {args.file}: {e}") from None
+    if episodes is None:
+        failed = sum(not r["success"] for r in validate_file(args.file).records)
+        print(f"{len(driven)} of the file's {failed} failed episodes" + (" (one picture holds at most "
+              f"{paths.MAX_PANELS}; --episodes picks others)" if failed > len(driven) else ""), flush=True)
+    for d in driven:
+        print(f"  {d.episode['episode_id']} -> {d.episode['target_id']}: {paths.outcome(d.record)}, "
+              f"{d.record['steps']} steps" + (f"  RE-RUN DIFFERS: {'; '.join(d.diffs)}" if d.diffs else ""), flush=True)
+    print(paths.draw(header, driven, args.out, columns=args.columns))
+    differ = [d.episode["episode_id"] for d in driven if d.diffs]
+    if differ:
+        raise CliError(f"{len(differ)} of {len(driven)} re-run episodes differ from the file ({', '.join(differ)}): "
+                       f"their panels are marked; `factorynav verify {args.file} --all` says more")
+
+
 SHIPPED_VIDEOS = shipped.LEADERBOARD / "videos"
 
 
@@ -522,6 +549,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "episode), so a long run over many files resumes where it stopped")
     _add_time_limit_arg(s)
     s.set_defaults(func=cmd_verify)
+
+    s = sub.add_parser("draw-paths", help="top-down paths of a results file's failed (or chosen) episodes, re-run "
+                                          "with the agent and weights of its header")
+    s.add_argument("file", metavar="FILE")
+    s.add_argument("--episodes", default=None, help="episode indices to draw, e.g. 3,17 (default: the failed ones)")
+    s.add_argument("--columns", type=int, default=4)
+    s.add_argument("--out", default="outputs/paths.png")
+    s.set_defaults(func=cmd_draw_paths)
 
     s = sub.add_parser("reproduce", help="evaluate the shipped models on every task and split: Table I, figures, wandb")
     s.add_argument("--out", default="outputs/reproduce")

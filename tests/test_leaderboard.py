@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from factorynav.benchmark import results as rio
@@ -205,3 +206,35 @@ def test_every_shipped_results_file_was_made_with_the_weights_that_ship(monkeypa
         except VerifyError as e:
             stale.append(f"{f.relative_to(shipped.RESULTS)}: {e}")
     assert not stale, "\n".join(stale)
+
+
+def test_draw_paths_redrives_a_files_episodes_with_its_agent(tmp_path):
+    """`factorynav draw-paths` re-runs the chosen episodes with the header's agent, gets the file's
+    records back (so the path drawn is the episode scored) and draws one panel per episode; bad
+    choices get one line naming what is accepted."""
+    import subprocess
+    import sys
+
+    from factorynav import shipped
+    from factorynav.leaderboard import paths
+
+    src = shipped.RESULTS / "reactive" / "FactoryNav-Region1-v0-heldout-seed0.jsonl"
+    records = rio.validate_file(src).records
+    collided = next(r for r in records if r["collision"])
+    header, driven = paths.drive(src, [collided["episode_index"], 0])
+    assert [d.record["episode_index"] for d in driven] == [collided["episode_index"], 0]
+    assert all(d.diffs == [] for d in driven)  # the re-run is the file's episode
+    first = driven[0]
+    assert len(first.poses) == collided["steps"] + 1 and paths.outcome(first.record) == "collision"
+    assert math.dist(first.poses[0][:2], first.episode["start"][:2]) < 0.05
+    moved = np.linalg.norm(np.diff(first.poses[:, :2], axis=0), axis=1).sum()
+    assert moved == pytest.approx(collided["path_length"], rel=0.05)
+    png = paths.draw(header, driven, tmp_path / "p.png")
+    assert png.stat().st_size > 20_000
+    # the default is the failed episodes (28 here, one picture takes the first 24); an index the file
+    # lacks is refused in one line
+    failed = sorted(r["episode_index"] for r in records if not r["success"])
+    assert len(failed) == 28 and paths.choose(records, None) == failed[:paths.MAX_PANELS]
+    out = subprocess.run([sys.executable, "-m", "factorynav.benchmark.cli", "draw-paths", str(src), "--episodes", "5,400",
+                          "--out", str(tmp_path / "q.png")], capture_output=True, text=True)
+    assert out.returncode != 0 and "episodes [400] are not in the file" in out.stderr and "Traceback" not in out.stderr

@@ -329,7 +329,7 @@ def cmd_verify(args) -> None:
 
 
 def cmd_draw_paths(args) -> None:
-    from factorynav.benchmark.results import ResultsError, validate_file
+    from factorynav.benchmark.results import ResultsError
     from factorynav.leaderboard import paths
 
     if args.columns < 1:
@@ -337,11 +337,10 @@ def cmd_draw_paths(args) -> None:
     episodes = _parse_int_list(args.episodes, "--episodes") if args.episodes else None
     _writable_file(Path(args.out), "--out")
     try:
-        header, driven = paths.drive(args.file, episodes)
+        header, driven, failed = paths.drive(args.file, episodes)
     except (ResultsError, OSError) as e:
         raise CliError(f"cannot draw {args.file}: {e}") from None
     if episodes is None:
-        failed = sum(not r["success"] for r in validate_file(args.file).records)
         print(f"{len(driven)} of the file's {failed} failed episodes" + (" (one picture holds at most "
               f"{paths.MAX_PANELS}; --episodes picks others)" if failed > len(driven) else ""), flush=True)
     for d in driven:

@@ -75,8 +75,9 @@ class _PoseRecorder:
         pass
 
 
-def drive(results_path: str | Path, episodes: list[int] | None = None) -> tuple[dict, list[DrivenEpisode]]:
-    """(header, driven episodes) for the chosen episodes of a results file (default: its failures)."""
+def drive(results_path: str | Path, episodes: list[int] | None = None) -> tuple[dict, list[DrivenEpisode], int]:
+    """(header, driven episodes, the file's number of failed episodes) for the chosen episodes of a
+    results file (default: its failures)."""
     import torch
 
     from factorynav.benchmark.evaluate import run_episode
@@ -98,7 +99,7 @@ def drive(results_path: str | Path, episodes: list[int] | None = None) -> tuple[
             out.append(DrivenEpisode(base.episodes[i], by_index[i], np.array(rec.poses), compare(by_index[i], rerun)))
     finally:
         env.close()
-    return h, out
+    return h, out, sum(not r["success"] for r in run.records)
 
 
 def draw(header: dict, driven: list[DrivenEpisode], out: str | Path, columns: int = 4) -> Path:

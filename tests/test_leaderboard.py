@@ -221,7 +221,7 @@ def test_draw_paths_redrives_a_files_episodes_with_its_agent(tmp_path):
     src = shipped.RESULTS / "reactive" / "FactoryNav-Region1-v0-heldout-seed0.jsonl"
     records = rio.validate_file(src).records
     collided = next(r for r in records if r["collision"])
-    header, driven = paths.drive(src, [collided["episode_index"], 0])
+    header, driven, n_failed = paths.drive(src, [collided["episode_index"], 0])
     assert [d.record["episode_index"] for d in driven] == [collided["episode_index"], 0]
     assert all(d.diffs == [] for d in driven)  # the re-run is the file's episode
     first = driven[0]
@@ -234,7 +234,7 @@ def test_draw_paths_redrives_a_files_episodes_with_its_agent(tmp_path):
     # the default is the failed episodes (28 here, one picture takes the first 24); an index the file
     # lacks is refused in one line
     failed = sorted(r["episode_index"] for r in records if not r["success"])
-    assert len(failed) == 28 and paths.choose(records, None) == failed[:paths.MAX_PANELS]
+    assert len(failed) == n_failed == 28 and paths.choose(records, None) == failed[:paths.MAX_PANELS]
     out = subprocess.run([sys.executable, "-m", "factorynav.benchmark.cli", "draw-paths", str(src), "--episodes", "5,400",
                           "--out", str(tmp_path / "q.png")], capture_output=True, text=True)
     assert out.returncode != 0 and "episodes [400] are not in the file" in out.stderr and "Traceback" not in out.stderr

@@ -33,6 +33,7 @@ SHIPPED_BASELINES = ("oracle", "expert", "reactive", "random")
 # Each learned recipe: (results folder of its region agent, the agent, its shipped models' folder).
 # A recipe's folder may also hold `global.pt`, its equal-budget ablation: one model for the whole map.
 RECIPES = (("lstm_ppo", "lstm_ppo", shipped.models("lstm_ppo")),
+           ("lstm_ppo_corrected", "lstm_ppo_corrected", shipped.models("lstm_ppo_corrected")),
            ("lstm_dagger", "lstm_dagger", shipped.models("lstm_dagger")),
            ("lstm_dagger_ppo", "lstm_dagger_ppo", shipped.models("lstm_dagger_ppo")))
 

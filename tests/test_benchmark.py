@@ -400,6 +400,8 @@ def test_a_registered_subclass_gets_its_own_name():
 
     assert resolve_agent("lstm_dagger").name == "lstm_dagger" and resolve_agent("lstm_ppo").name == "lstm_ppo"
     assert resolve_agent("distributed_lstm_dagger").name == "distributed_lstm_dagger"
+    corrected = resolve_agent("lstm_ppo_corrected")
+    assert corrected.name == "lstm_ppo_corrected" and corrected.models_dir.name == "lstm_ppo_corrected"
 
 
 def test_one_episode_record_schema_for_evaluator_validator_and_wandb():

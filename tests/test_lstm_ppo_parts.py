@@ -128,7 +128,14 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
     assert meta["env_steps_total"] == state["global_step"] and meta["updates_total"] == state["update"]
     assert "optimizer" not in torch.load(models / "region2.pt", weights_only=False)
     assert (models / "region2" / "log.jsonl").read_text() == (run_dir / "log.jsonl").read_text()
-    assert f"{state['global_step']:,}" in write_models_readme(models).read_text()
+    text = write_models_readme(models).read_text()
+    assert f"{state['global_step']:,}" in text and "# Shipped LSTM-PPO models of the agent `models`" in text
+    assert f"{meta['heldout_success_at_best']:.0%} (validation, 1 ep.)" in text and "world v1" not in text
+    v1_meta = dict(meta)
+    del v1_meta["check_split"]  # a world-v1 run: its checks were on held-out episodes
+    (models / "region2" / "meta.json").write_text(json.dumps(v1_meta))
+    text = write_models_readme(models).read_text()
+    assert "(heldout, 1 ep.)" in text and "world v1" in text
     assert meta["env_steps_cumulative"] == state["global_step"]
 
     # a fine-tuned model counts the run it started from (here: as if `run` were a fine-tune of itself)

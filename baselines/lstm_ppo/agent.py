@@ -2,7 +2,8 @@
 `sample=True` draws from the policy's Gaussian instead, seeded by `reset(seed)`).
 
 Without `checkpoint=`, evaluating it on a region task loads the model that ships for that region
-(`models/region<N>.pt`, see `models/README.md`).
+(`models/region<N>.pt`, see `models/README.md`). `lstm_ppo_corrected` is the same agent on the
+models of the corrected recipe (`models/lstm_ppo_corrected/`), so both recipes have their own row.
 """
 
 from __future__ import annotations
@@ -102,6 +103,16 @@ class LSTMPPOAgent(Agent):
             feat, self._state = self.net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._state)
             dist, _ = self.net.heads(feat[0])
         return as_numpy_action(policy_action(dist, self._rng if self.sample else None)[0])
+
+
+@register_agent("lstm_ppo_corrected")
+class LSTMPPOCorrectedAgent(LSTMPPOAgent):
+    """The same network and PPO from scratch with the corrected recipe: per-action std in normalised
+    units, an entropy bonus, value bootstrap at time-limit cuts, geodesic potential shaping of the
+    training reward only; checkpoints chosen on validation episodes."""
+
+    version = "1"
+    models_dir = shipped.models("lstm_ppo_corrected")
 
 
 def policy_action(dist: torch.distributions.Normal, rng: torch.Generator | None) -> torch.Tensor:

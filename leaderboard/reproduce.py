@@ -35,7 +35,8 @@ SHIPPED_BASELINES = ("oracle", "expert", "reactive", "random")
 RECIPES = (("lstm_ppo", "lstm_ppo", shipped.models("lstm_ppo")),
            ("lstm_ppo_corrected", "lstm_ppo_corrected", shipped.models("lstm_ppo_corrected")),
            ("lstm_dagger", "lstm_dagger", shipped.models("lstm_dagger")),
-           ("lstm_dagger_ppo", "lstm_dagger_ppo", shipped.models("lstm_dagger_ppo")))
+           ("lstm_dagger_ppo", "lstm_dagger_ppo", shipped.models("lstm_dagger_ppo")),
+           ("lstm_dagger_ensemble", "lstm_dagger_ensemble", shipped.models("lstm_dagger_ensemble")))
 
 
 @dataclass
@@ -56,7 +57,11 @@ class ReproduceConfig:
 
 
 def shipped_regions(models_dir: Path) -> list[int]:
-    return [r.index for r in fp.REGIONS if (models_dir / f"region{r.index}.pt").is_file()]
+    """The regions a recipe ships a model for: `region<N>.pt`, or an ensemble's `region<N>/member*.pt`."""
+    from factorynav.baselines.lstm_ppo.agent import ensemble_members
+
+    return [r.index for r in fp.REGIONS
+            if (models_dir / f"region{r.index}.pt").is_file() or ensemble_members(r.index, models_dir)]
 
 
 def evaluation_plan(ablations: bool = False, recipes=RECIPES) -> list[tuple[str, str, dict, list[str]]]:

@@ -364,3 +364,55 @@ def test_fine_tune_cli_checks_lr_regions_and_a_missing_run(tmp_path, capsys):
     # the gate alone ships nothing and needs a finished run
     assert fine_tune.main(["--regions", "4", "--gate-only", "--run-root", str(tmp_path)]) == 2
     assert "parent.pt is missing: run the fine-tuning of region 4 first" in capsys.readouterr().err
+
+
+def test_an_ensemble_averages_its_members_and_ships_with_their_budgets(tmp_path):
+    """`lstm_dagger_ensemble`: every member keeps its own LSTM state and the command is the mean of
+    their actions, so two copies of one model drive exactly as that model; two different models
+    give the mean of what each gives alone. Shipping copies the members in order with their budgets."""
+    from factorynav import shipped
+    from factorynav.baselines.dagger.ensemble import ship_ensemble
+    from factorynav.benchmark.agents import AgentError, build_agent
+    from factorynav.tasks import make_env
+
+    a, b = shipped.models("lstm_dagger") / "region2.pt", shipped.models("lstm_dagger") / "region3.pt"
+    env = make_env("FactoryNav-Region2-v0", split="validation")
+    try:
+        obs, _ = env.reset(seed=0, options={"episode_index": 0})
+        observations = [obs]
+        for _ in range(3):
+            observations.append(env.step([0.4, 0.1])[0])
+    finally:
+        env.close()
+    twins = build_agent("lstm_dagger_ensemble", checkpoints=[str(a), str(a)])
+    pair = build_agent("lstm_dagger_ensemble", checkpoints=[str(a), str(b)])
+    alone = [build_agent("lstm_dagger", checkpoint=str(p)) for p in (a, b)]
+    for agent in (twins, pair, *alone):
+        agent.reset(seed=0)
+    for o in observations:
+        acts = [agent.act(o) for agent in alone]
+        assert np.array_equal(twins.act(o), acts[0])
+        np.testing.assert_allclose(pair.act(o), (acts[0] + acts[1]) / 2, atol=1e-6)
+    assert twins.checkpoint_hash != pair.checkpoint_hash
+    for bad in ("x.pt", [str(a)], [str(a), 3]):
+        with pytest.raises(AgentError, match="at least two checkpoint paths"):
+            build_agent("lstm_dagger_ensemble", checkpoints=bad)
+    with pytest.raises(AgentError, match="ships no ensemble for FactoryNav-Region3-v0"):
+        build_agent("lstm_dagger_ensemble").bind_task("FactoryNav-Region3-v0")
+
+    members = []
+    for i, src in enumerate((a, shipped.models("lstm_dagger") / "region2.pt")):
+        d = tmp_path / f"run{i}"
+        d.mkdir()
+        shutil.copyfile(src, d / "model.pt")
+        meta = json.loads((shipped.models("lstm_dagger") / "region2" / "meta.json").read_text())
+        (d / "meta.json").write_text(json.dumps(dict(meta, seed=10 + i)))
+        members.append(d / "model.pt")
+    models = tmp_path / "ensembles"
+    with pytest.raises(ValueError, match="trained on FactoryNav-Region2-v0, not FactoryNav-Region1-v0"):
+        ship_ensemble(1, members, models)
+    out = ship_ensemble(2, members, models)
+    assert [m["seed"] for m in out["members"]] == [10, 11]
+    assert out["env_steps_total"] == 2 * meta["env_steps_total"]
+    assert (models / "region2" / "member2.pt").read_bytes() == members[1].read_bytes()
+    assert f"| region2 | all | | | | {2 * meta['env_steps_total']:,} |" in (models / "README.md").read_text()

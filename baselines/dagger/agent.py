@@ -5,18 +5,21 @@ other weights (`shipped/models/lstm_dagger/region<N>.pt`, see its README.md).
 * `distributed_lstm_dagger` ‡: the paper's distributed agent driving the four DAgger models, with the
   shared region classifier (`shipped/models/region_classifier.pt`);
 * `lstm_dagger_ppo` and `distributed_lstm_dagger_ppo` ‡: the same on the DAgger models fine-tuned by
-  PPO with the environment's reward (`fine_tune.py`, `shipped/models/lstm_dagger_ppo/`).
+  PPO with the environment's reward (`fine_tune.py`, `shipped/models/lstm_dagger_ppo/`);
+* `lstm_dagger_ensemble`: a region's DAgger models driving as one, the mean of their actions
+  (`shipped/models/lstm_dagger_ensemble/region<N>/`, where it beat the single model on validation).
 """
 
 from __future__ import annotations
 
 from factorynav.baselines.distributed.agent import DistributedLSTMPPOAgent
-from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
+from factorynav.baselines.lstm_ppo.agent import LSTMEnsembleAgent, LSTMPPOAgent
 from factorynav import shipped
 from factorynav.benchmark.agents import register_agent
 
 DAGGER_MODELS_DIR = shipped.models("lstm_dagger")
 FINE_TUNED_MODELS_DIR = shipped.models("lstm_dagger_ppo")
+ENSEMBLE_MODELS_DIR = shipped.models("lstm_dagger_ensemble")
 
 
 @register_agent("lstm_dagger")
@@ -49,3 +52,11 @@ class DistributedLSTMDaggerPPOAgent(DistributedLSTMPPOAgent):
 
     version = "1"
     default_models = FINE_TUNED_MODELS_DIR
+
+
+@register_agent("lstm_dagger_ensemble")
+class LSTMDaggerEnsembleAgent(LSTMEnsembleAgent):
+    """A region's DAgger students (seeds and teacher variants) averaged: the mean of their actions."""
+
+    version = "1"
+    models_dir = ENSEMBLE_MODELS_DIR

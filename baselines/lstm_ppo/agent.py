@@ -115,6 +115,73 @@ class LSTMPPOCorrectedAgent(LSTMPPOAgent):
     models_dir = shipped.models("lstm_ppo_corrected")
 
 
+class LSTMEnsembleAgent(Agent):
+    """Several Fig. 1 networks driving as one: each keeps its own recurrent state on the same
+    observations, and the command is the mean of their mean actions. Without `checkpoints=`, on a
+    region task it loads the members that ship for that region (`<models_dir>/region<N>/member*.pt`,
+    in the order of their numbers: float sums depend on it)."""
+
+    version = "1"
+    models_dir: Path  # a recipe's ensemble agent names its own
+
+    def __init__(self, checkpoints: list[str] | None = None):
+        self.nets, self._hash, self._explicit = None, None, checkpoints is not None
+        if checkpoints is not None:
+            if (not isinstance(checkpoints, list) or len(checkpoints) < 2
+                    or not all(isinstance(c, str) and c for c in checkpoints)):
+                raise AgentError(f"checkpoints must be a list of at least two checkpoint paths, got {checkpoints!r}")
+            self._load(checkpoints)
+
+    def _load(self, paths) -> None:
+        loaded = [load_network(p) for p in paths]
+        self.nets = [net for net, _ in loaded]
+        self._hash = hashlib.sha256(" ".join(h for _, h in loaded).encode()).hexdigest()
+        self.reset()
+
+    def bind_task(self, task_id: str) -> None:
+        if self._explicit:
+            return
+        from factorynav.tasks.registration import TASKS
+
+        region = TASKS[task_id].region if task_id in TASKS else None
+        members = ensemble_members(region, self.models_dir) if region is not None else []
+        if not members:
+            shipped_for = sorted(p.name for p in self.models_dir.glob("region*") if ensemble_members_in(p))
+            raise AgentError(f"{self.name} ships no ensemble for {task_id} (it has one for {shipped_for}); "
+                             "give checkpoints=[PATH, PATH, ...]")
+        self._load(members)
+
+    @property
+    def checkpoint_hash(self):
+        return self._hash
+
+    def reset(self, seed=None):
+        if self.nets is None:
+            raise AgentError(f"{self.name} has no models yet: give checkpoints=[...], or evaluate it on a region task")
+        self._states = [net.initial_state(1) for net in self.nets]
+
+    def act(self, observation, privileged=None):
+        if self.nets is None:
+            self.reset()
+        x = preprocess({k: v[None, None] for k, v in observation.items()})
+        means = []
+        with torch.no_grad():
+            for i, net in enumerate(self.nets):
+                feat, self._states[i] = net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._states[i])
+                means.append(net.heads(feat[0])[0].mean)
+        return as_numpy_action(torch.stack(means).mean(0)[0])
+
+
+def ensemble_members_in(folder: Path) -> list[Path]:
+    """member1.pt, member2.pt, ... of a shipped ensemble folder, by number."""
+    found = [(p.stem[len("member"):], p) for p in folder.glob("member*.pt")]
+    return [p for n, p in sorted((int(n), p) for n, p in found if n.isdigit())]
+
+
+def ensemble_members(region: int, models_dir: Path) -> list[Path]:
+    return ensemble_members_in(models_dir / f"region{region}")
+
+
 def policy_action(dist: torch.distributions.Normal, rng: torch.Generator | None) -> torch.Tensor:
     """The mean action, or with a generator a draw from the policy (what training acts with)."""
     if rng is None:

@@ -61,7 +61,7 @@ def shipped_regions(models_dir: Path) -> list[int]:
     from factorynav.baselines.lstm_ppo.agent import ensemble_members
 
     return [r.index for r in fp.REGIONS
-            if (models_dir / f"region{r.index}.pt").is_file() or ensemble_members(r.index, models_dir)]
+            if (models_dir / f"region{r.index}.pt").is_file() or ensemble_members(models_dir / f"region{r.index}")]
 
 
 def evaluation_plan(ablations: bool = False, recipes=RECIPES) -> list[tuple[str, str, dict, list[str]]]:

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from factorynav.baselines.dagger.agent import ENSEMBLE_MODELS_DIR
-from factorynav.baselines.lstm_ppo.agent import ensemble_members_in, load_network
+from factorynav.baselines.lstm_ppo.agent import ensemble_members, load_network
 from factorynav.tasks.episodes import task_id_for_region
 
 BUDGET_KEYS = ("env_steps_total", "expert_labels_total", "wall_s_total")
@@ -68,8 +68,10 @@ def write_readme(models_dir: Path = ENSEMBLE_MODELS_DIR) -> Path:
              "mean of their mean actions. The budget is the sum over the members' runs.", "",
              "| region | member | source | seed | validation at best | env steps | expert labels | wall time |",
              "|---|---:|---|---:|---:|---:|---:|---:|"]
-    for folder in sorted(p for p in models_dir.glob("region*") if ensemble_members_in(p)):
+    commands = []
+    for folder in sorted(p for p in models_dir.glob("region*") if ensemble_members(p)):
         meta = json.loads((folder / "meta.json").read_text())
+        commands += [r["command"] for r in meta["members"]]
         for i, r in enumerate(meta["members"], 1):
             v, n = r["validation_success_at_best"], r["validation_episodes_at_best"]
             check = "—" if v is None else f"{v:.0%} ({n} ep.)"
@@ -77,9 +79,7 @@ def write_readme(models_dir: Path = ENSEMBLE_MODELS_DIR) -> Path:
                          f"{r['env_steps_total']:,} | {r['expert_labels_total']:,} | {r['wall_s_total'] / 60:.0f} min |")
         lines.append(f"| {folder.name} | all | | | | {meta['env_steps_total']:,} | {meta['expert_labels_total']:,} | "
                      f"{meta['wall_s_total'] / 60:.0f} min |")
-    lines += ["", "Members' commands:", ""]
-    for folder in sorted(p for p in models_dir.glob("region*") if ensemble_members_in(p)):
-        lines += [f"    {r['command']}" for r in json.loads((folder / "meta.json").read_text())["members"]]
+    lines += ["", "Members' commands:", "", *[f"    {c}" for c in commands]]
     path = models_dir / "README.md"
     path.write_text("\n".join(lines + [""]))
     return path

@@ -144,9 +144,9 @@ class LSTMEnsembleAgent(Agent):
         from factorynav.tasks.registration import TASKS
 
         region = TASKS[task_id].region if task_id in TASKS else None
-        members = ensemble_members(region, self.models_dir) if region is not None else []
+        members = ensemble_members(self.models_dir / f"region{region}") if region is not None else []
         if not members:
-            shipped_for = sorted(p.name for p in self.models_dir.glob("region*") if ensemble_members_in(p))
+            shipped_for = sorted(p.name for p in self.models_dir.glob("region*") if ensemble_members(p))
             raise AgentError(f"{self.name} ships no ensemble for {task_id} (it has one for {shipped_for}); "
                              "give checkpoints=[PATH, PATH, ...]")
         self._load(members)
@@ -155,14 +155,16 @@ class LSTMEnsembleAgent(Agent):
     def checkpoint_hash(self):
         return self._hash
 
-    def reset(self, seed=None):
+    def _require_models(self):
         if self.nets is None:
             raise AgentError(f"{self.name} has no models yet: give checkpoints=[...], or evaluate it on a region task")
+
+    def reset(self, seed=None):
+        self._require_models()
         self._states = [net.initial_state(1) for net in self.nets]
 
     def act(self, observation, privileged=None):
-        if self.nets is None:
-            self.reset()
+        self._require_models()
         x = preprocess({k: v[None, None] for k, v in observation.items()})
         means = []
         with torch.no_grad():
@@ -172,14 +174,10 @@ class LSTMEnsembleAgent(Agent):
         return as_numpy_action(torch.stack(means).mean(0)[0])
 
 
-def ensemble_members_in(folder: Path) -> list[Path]:
-    """member1.pt, member2.pt, ... of a shipped ensemble folder, by number."""
+def ensemble_members(folder: Path) -> list[Path]:
+    """member1.pt, member2.pt, ... of a shipped ensemble folder (`<models_dir>/region<N>/`), by number."""
     found = [(p.stem[len("member"):], p) for p in folder.glob("member*.pt")]
     return [p for n, p in sorted((int(n), p) for n, p in found if n.isdigit())]
-
-
-def ensemble_members(region: int, models_dir: Path) -> list[Path]:
-    return ensemble_members_in(models_dir / f"region{region}")
 
 
 def policy_action(dist: torch.distributions.Normal, rng: torch.Generator | None) -> torch.Tensor:

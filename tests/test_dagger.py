@@ -394,6 +394,19 @@ def test_an_ensemble_averages_its_members_and_ships_with_their_budgets(tmp_path)
         assert np.array_equal(twins.act(o), acts[0])
         np.testing.assert_allclose(pair.act(o), (acts[0] + acts[1]) / 2, atol=1e-6)
     assert twins.checkpoint_hash != pair.checkpoint_hash
+    # The median rule: per component, the middle one of three members' actions.
+    c = shipped.models("lstm_dagger") / "region4.pt"
+    trio = build_agent("lstm_dagger_ensemble", checkpoints=[str(a), str(b), str(c)], combine="median")
+    solo = [build_agent("lstm_dagger", checkpoint=str(p)) for p in (a, b, c)]
+    for agent in (trio, *solo):
+        agent.reset(seed=0)
+    for o in observations:
+        acts = np.stack([agent.act(o) for agent in solo])
+        assert not np.allclose(acts.mean(0), np.median(acts, 0))  # else the check below proves nothing
+        np.testing.assert_allclose(trio.act(o), np.median(acts, 0), atol=1e-6)
+    assert trio.checkpoint_hash != build_agent("lstm_dagger_ensemble", checkpoints=[str(a), str(b), str(c)]).checkpoint_hash
+    with pytest.raises(AgentError, match=r"combine must be one of \['mean', 'median'\], got 'max'"):
+        build_agent("lstm_dagger_ensemble", checkpoints=[str(a), str(b)], combine="max")
     for bad in ("x.pt", [str(a)], [str(a), 3]):
         with pytest.raises(AgentError, match="at least two checkpoint paths"):
             build_agent("lstm_dagger_ensemble", checkpoints=bad)
@@ -415,4 +428,16 @@ def test_an_ensemble_averages_its_members_and_ships_with_their_budgets(tmp_path)
     assert [m["seed"] for m in out["members"]] == [10, 11]
     assert out["env_steps_total"] == 2 * meta["env_steps_total"]
     assert (models / "region2" / "member2.pt").read_bytes() == members[1].read_bytes()
-    assert f"| region2 | all | | | | {2 * meta['env_steps_total']:,} |" in (models / "README.md").read_text()
+    assert f"| region2 | mean | all | | | | {2 * meta['env_steps_total']:,} |" in (models / "README.md").read_text()
+    # A shipped rule travels in meta.json: the agent bound to the task drives by it.
+    with pytest.raises(ValueError, match="combine must be one of"):
+        ship_ensemble(2, members, models, combine="vote")
+    ship_ensemble(2, members, models, combine="median")
+    bound = build_agent("lstm_dagger_ensemble")
+    bound.models_dir = models
+    bound.bind_task("FactoryNav-Region2-v0")
+    explicit = build_agent("lstm_dagger_ensemble", checkpoints=[str(m) for m in members], combine="median")
+    assert (bound.combine, bound.checkpoint_hash) == ("median", explicit.checkpoint_hash)
+    (models / "region2" / "meta.json").write_text(json.dumps(dict(out, combine="max")))
+    with pytest.raises(AgentError, match="combine must be one of"):
+        bound.bind_task("FactoryNav-Region2-v0")

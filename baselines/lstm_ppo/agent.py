@@ -9,6 +9,7 @@ models of the corrected recipe (`models/lstm_ppo_corrected/`), so both recipes h
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import torch
@@ -117,25 +118,36 @@ class LSTMPPOCorrectedAgent(LSTMPPOAgent):
 
 class LSTMEnsembleAgent(Agent):
     """Several Fig. 1 networks driving as one: each keeps its own recurrent state on the same
-    observations, and the command is the mean of their mean actions. Without `checkpoints=`, on a
-    region task it loads the members that ship for that region (`<models_dir>/region<N>/member*.pt`,
-    in the order of their numbers: float sums depend on it)."""
+    observations, and the command is the mean (or, `combine="median"`, the per-component median)
+    of their mean actions. The median exists because members that pass an obstacle on different
+    sides average into driving between the two ways; with three or more it follows the majority.
+    Without `checkpoints=`, on a region task it loads the members that ship for that region
+    (`<models_dir>/region<N>/member*.pt`, in the order of their numbers: float sums depend on it)
+    and the rule in that folder's `meta.json` (`combine`, "mean" when absent)."""
 
     version = "1"
     models_dir: Path  # a recipe's ensemble agent names its own
 
-    def __init__(self, checkpoints: list[str] | None = None):
+    COMBINE_RULES = ("mean", "median")
+
+    def __init__(self, checkpoints: list[str] | None = None, combine: str | None = None):
         self.nets, self._hash, self._explicit = None, None, checkpoints is not None
+        self._combine_arg = combine
+        if combine is not None and combine not in self.COMBINE_RULES:
+            raise AgentError(f"combine must be one of {list(self.COMBINE_RULES)}, got {combine!r}")
         if checkpoints is not None:
             if (not isinstance(checkpoints, list) or len(checkpoints) < 2
                     or not all(isinstance(c, str) and c for c in checkpoints)):
                 raise AgentError(f"checkpoints must be a list of at least two checkpoint paths, got {checkpoints!r}")
-            self._load(checkpoints)
+            self._load(checkpoints, combine or "mean")
 
-    def _load(self, paths) -> None:
+    def _load(self, paths, combine: str) -> None:
         loaded = [load_network(p) for p in paths]
         self.nets = [net for net, _ in loaded]
-        self._hash = hashlib.sha256(" ".join(h for _, h in loaded).encode()).hexdigest()
+        self.combine = combine
+        # The mean keeps the hash it always had; another rule is part of what drove.
+        members = " ".join(h for _, h in loaded)
+        self._hash = hashlib.sha256((members if combine == "mean" else f"{members} {combine}").encode()).hexdigest()
         self.reset()
 
     def bind_task(self, task_id: str) -> None:
@@ -149,7 +161,7 @@ class LSTMEnsembleAgent(Agent):
             shipped_for = sorted(p.name for p in self.models_dir.glob("region*") if ensemble_members(p))
             raise AgentError(f"{self.name} ships no ensemble for {task_id} (it has one for {shipped_for}); "
                              "give checkpoints=[PATH, PATH, ...]")
-        self._load(members)
+        self._load(members, self._combine_arg or shipped_combine_rule(members[0].parent))
 
     @property
     def checkpoint_hash(self):
@@ -171,7 +183,21 @@ class LSTMEnsembleAgent(Agent):
             for i, net in enumerate(self.nets):
                 feat, self._states[i] = net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._states[i])
                 means.append(net.heads(feat[0])[0].mean)
-        return as_numpy_action(torch.stack(means).mean(0)[0])
+        stacked = torch.stack(means)
+        combined = stacked.mean(0) if self.combine == "mean" else torch.quantile(stacked, 0.5, dim=0)
+        return as_numpy_action(combined[0])
+
+
+def shipped_combine_rule(folder: Path) -> str:
+    """The `combine` rule a shipped ensemble folder's meta.json names ("mean" when it names none)."""
+    meta = folder / "meta.json"
+    try:
+        rule = json.loads(meta.read_text()).get("combine", "mean") if meta.exists() else "mean"
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise AgentError(f"{meta} is not a JSON object ({exc})") from None
+    if rule not in LSTMEnsembleAgent.COMBINE_RULES:
+        raise AgentError(f"{meta}: combine must be one of {list(LSTMEnsembleAgent.COMBINE_RULES)}, got {rule!r}")
+    return rule
 
 
 def ensemble_members(folder: Path) -> list[Path]:

@@ -402,6 +402,8 @@ def test_a_registered_subclass_gets_its_own_name():
     assert resolve_agent("distributed_lstm_dagger").name == "distributed_lstm_dagger"
     corrected = resolve_agent("lstm_ppo_corrected")
     assert corrected.name == "lstm_ppo_corrected" and corrected.models_dir.name == "lstm_ppo_corrected"
+    distributed = resolve_agent("distributed_lstm_ppo_corrected")
+    assert distributed.name == "distributed_lstm_ppo_corrected" and distributed.default_models == corrected.models_dir
 
 
 def test_one_episode_record_schema_for_evaluator_validator_and_wandb():

@@ -230,3 +230,11 @@ class DistributedLSTMPPOAgent(Agent):
             self._new_leg = False
         self._t += 1
         return policy.act(self._leg_target(observation, pose))
+
+
+@register_agent("distributed_lstm_ppo_corrected")
+class DistributedLSTMPPOCorrectedAgent(DistributedLSTMPPOAgent):
+    """The distributed agent on the four region models of the corrected PPO recipe (`lstm_ppo_corrected`)."""
+
+    version = "1"
+    default_models = shipped.models("lstm_ppo_corrected")

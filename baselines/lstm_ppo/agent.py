@@ -29,6 +29,13 @@ def shipped_checkpoint(region: int, models_dir: Path = MODELS_DIR) -> Path:
     return path
 
 
+def task_region(task_id: str) -> int | None:
+    """The region a task is confined to, or None (the full map, or a task id that is not registered)."""
+    from factorynav.tasks.registration import TASKS
+
+    return TASKS[task_id].region if task_id in TASKS else None
+
+
 def load_network(checkpoint: str | Path) -> tuple[LocalRegionNet, str]:
     from factorynav.baselines.lstm_ppo.train import load_checkpoint
 
@@ -75,9 +82,7 @@ class LSTMPPOAgent(Agent):
     def bind_task(self, task_id: str) -> None:
         if self._explicit:
             return
-        from factorynav.tasks.registration import TASKS
-
-        region = TASKS[task_id].region if task_id in TASKS else None
+        region = task_region(task_id)
         if region is None:
             raise AgentError(f"{self.name} is a local region model: on {task_id} give checkpoint=PATH, "
                              "or evaluate a distributed agent, which hands over between the region models")
@@ -153,9 +158,7 @@ class LSTMEnsembleAgent(Agent):
     def bind_task(self, task_id: str) -> None:
         if self._explicit:
             return
-        from factorynav.tasks.registration import TASKS
-
-        region = TASKS[task_id].region if task_id in TASKS else None
+        region = task_region(task_id)
         members = ensemble_members(self.models_dir / f"region{region}") if region is not None else []
         if not members:
             shipped_for = sorted(p.name for p in self.models_dir.glob("region*") if ensemble_members(p))

@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from factorynav.baselines.dagger.agent import ENSEMBLE_MODELS_DIR
-from factorynav.baselines.lstm_ppo.agent import LSTMEnsembleAgent, ensemble_members, load_network
+from factorynav.baselines.lstm_ppo.agent import LSTMEnsembleAgent, check_combine_rule, ensemble_members, load_network
 from factorynav.tasks.episodes import task_id_for_region
 
 BUDGET_KEYS = ("env_steps_total", "expert_labels_total", "wall_s_total")
@@ -35,8 +35,7 @@ def ship_ensemble(region: int, members: list[Path], models_dir: Path = ENSEMBLE_
                   combine: str = "mean") -> dict:
     if len(members) < 2:
         raise ValueError(f"an ensemble needs at least two members, got {len(members)}")
-    if combine not in LSTMEnsembleAgent.COMBINE_RULES:
-        raise ValueError(f"combine must be one of {list(LSTMEnsembleAgent.COMBINE_RULES)}, got {combine!r}")
+    check_combine_rule(combine)  # an AgentError, i.e. a ValueError
     task = task_id_for_region(region)
     rows = []
     for w in members:

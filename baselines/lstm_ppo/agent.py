@@ -137,9 +137,7 @@ class LSTMEnsembleAgent(Agent):
 
     def __init__(self, checkpoints: list[str] | None = None, combine: str | None = None):
         self.nets, self._hash, self._explicit = None, None, checkpoints is not None
-        self._combine_arg = combine
-        if combine is not None and combine not in self.COMBINE_RULES:
-            raise AgentError(f"combine must be one of {list(self.COMBINE_RULES)}, got {combine!r}")
+        self._combine_arg = combine if combine is None else check_combine_rule(combine)
         if checkpoints is not None:
             if (not isinstance(checkpoints, list) or len(checkpoints) < 2
                     or not all(isinstance(c, str) and c for c in checkpoints)):
@@ -198,8 +196,13 @@ def shipped_combine_rule(folder: Path) -> str:
         rule = json.loads(meta.read_text()).get("combine", "mean") if meta.exists() else "mean"
     except (json.JSONDecodeError, AttributeError) as exc:
         raise AgentError(f"{meta} is not a JSON object ({exc})") from None
+    return check_combine_rule(rule, where=f"{meta}: ")
+
+
+def check_combine_rule(rule, where: str = "") -> str:
+    """The one check of an ensemble's `combine` rule (kwarg, shipped meta.json, packaging)."""
     if rule not in LSTMEnsembleAgent.COMBINE_RULES:
-        raise AgentError(f"{meta}: combine must be one of {list(LSTMEnsembleAgent.COMBINE_RULES)}, got {rule!r}")
+        raise AgentError(f"{where}combine must be one of {list(LSTMEnsembleAgent.COMBINE_RULES)}, got {rule!r}")
     return rule
 
 

@@ -344,6 +344,7 @@ def test_reading_an_offline_run_waits_for_its_exit_record_and_refuses_a_cut_off_
     log_evaluation(header, [], {"success_rate": 0.5}, project="fn-test", mode="offline", directory=str(tmp_path / "wb"))
     (run,) = (tmp_path / "wb" / "wandb").glob("offline-run-*")
     (log,) = run.glob("run-*.wandb")
+    read_offline_run(run, wait_s=60)  # the same race: let the original log finish before copying it
     whole = log.read_bytes()
     cut = tmp_path / "cut"
     shutil.copytree(run, cut)

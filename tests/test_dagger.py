@@ -17,6 +17,7 @@ from factorynav.baselines.dagger.expert import CostToGoExpert
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
 from factorynav.baselines.oracle import ClearancePlanner
 from factorynav.tasks import episodes as ep
+from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 
 @pytest.fixture(scope="module")
@@ -351,6 +352,34 @@ def test_a_path_relabelled_with_its_own_target_is_the_recorded_episode_and_copie
     assert np.shares_memory(pool[1]["rgb"], pool[0]["rgb"]) and len(pool[1]["rgb"]) == n  # views, not copies
     np.testing.assert_array_equal(pool[1]["label"], episode["relabels"][0]["label"])
     assert dagger.disagreement(LocalRegionNet(cfg.net).eval(), pool, cfg) > 0  # the fit reads copies like any episode
+
+
+def test_action_noise_drives_off_the_expert_path_and_keeps_the_expert_labels(capsys):
+    """DART-style noise perturbs the command that is driven, never the label: every label is the
+    expert's action at the pose the robot reached, and V(t-1) shows the noisy command within bounds."""
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region2-v0", max_episode_steps=30)
+    dagger._worker_init(dataclasses.asdict(cfg), None)
+    try:
+        base = dagger._W["train_env"].unwrapped
+        job = dict(index=3, seed=7, beta=1.0, check=False, weights="", version=0)
+        plain = dagger._collect_episode(dict(job, noise=0.0))["arrays"]
+        noisy = dagger._collect_episode(dict(job, noise=0.3))["arrays"]
+        target = base.current_episodes[0]["target"]
+        expert = dagger._W["expert"]
+        for arrays in (plain, noisy):
+            labels = np.stack([expert.action(x, y, yaw, target) for x, y, yaw in arrays["pose"]])
+            np.testing.assert_allclose(arrays["label"], labels, atol=1e-4)  # poses are kept as float32
+        np.testing.assert_allclose(plain["prev_velocity"][1:], plain["label"][:-1], atol=1e-5)  # it drove the labels
+        driven = noisy["prev_velocity"][1:]
+        assert np.abs(driven - noisy["label"][:-1]).max() > 0.05  # ... and here it did not
+        assert (driven >= ACTION_LOW - 1e-6).all() and (driven <= ACTION_HIGH + 1e-6).all()
+    finally:
+        for env in ("train_env", "val_env"):
+            dagger._W[env].close()
+        dagger._W.clear()
+    with pytest.raises(SystemExit):
+        dagger.main(["--action-noise", "-0.1"])
+    assert "--action-noise must be >= 0" in capsys.readouterr().err
 
 
 def test_fine_tune_cli_checks_lr_regions_and_a_missing_run(tmp_path, capsys):

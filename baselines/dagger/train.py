@@ -50,6 +50,7 @@ from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
 RELABELLED_KEYS = ("target", "prev_reward", "label")  # what another target changes in a recorded path
+HALF_RANGE = (np.asarray(ACTION_HIGH, np.float32) - np.asarray(ACTION_LOW, np.float32)) / 2
 
 
 @dataclass
@@ -65,6 +66,7 @@ class DaggerConfig:
     fit_samples_per_round: int = 300_000
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
+    action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
     expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
@@ -143,6 +145,9 @@ def _collect_episode(job: dict) -> dict:
                 student = net.heads(feat[0])[0].mean[0].numpy().astype(np.float32)
             if rng.random() >= beta:
                 action, student_steps = student, student_steps + 1
+        if job.get("noise", 0.0) > 0:  # drive off the path a little: the labels teach the way back
+            action = np.clip(action + rng.normal(0.0, job["noise"], 2) * HALF_RANGE, ACTION_LOW, ACTION_HIGH)
+            action = action.astype(np.float32)
         for k in OBS_KEYS:
             steps[k].append(np.asarray(obs[k]))
         steps["label"].append(label)
@@ -447,7 +452,8 @@ def train(cfg: DaggerConfig) -> dict:
             seeds = rng.integers(0, 2**31, size=n_mixed + n_check)
             indices = rng.integers(0, n_train, size=n_mixed + n_check)
             jobs = [dict(index=int(i), seed=int(s), beta=beta if j < n_mixed else 0.0, check=j >= n_mixed,
-                         weights=str(weights), version=r, relabel=cfg.relabel_targets)
+                         weights=str(weights), version=r, relabel=cfg.relabel_targets,
+                         noise=cfg.action_noise if j < n_mixed else 0.0)
                     for j, (i, s) in enumerate(zip(indices, seeds))]
             # 1. collect
             episodes = workers.map(_collect_episode, jobs, chunksize=4)
@@ -637,6 +643,8 @@ def main(argv=None) -> None:
     args = vars(p.parse_args(argv))
     ship_after, ship_only = args.pop("ship"), args.pop("ship_only")
     cfg = DaggerConfig(**args)
+    if not cfg.action_noise >= 0:
+        p.error(f"--action-noise must be >= 0 (a standard deviation in normalised action units), got {cfg.action_noise}")
     if not ship_only:
         train(cfg)
     if ship_after or ship_only:

@@ -60,6 +60,28 @@ def cmd_tasks(args) -> None:
         where = f"region {spec.region}" if spec.region else "whole factory"
         print(f"  {tid:24s} {where:14s} max {spec.max_episode_steps:5d} steps   "
               + "  ".join(f"{s}: {n} episodes" for s, n in counts.items()))
+    if args.stats:
+        _print_split_stats(payload, TASKS)
+
+
+def _print_split_stats(payload: dict, tasks: dict) -> None:
+    """The statistics the episodes file carries (computed when it was generated, covered by its
+    hash), one row per task and split: are the splits alike?"""
+    from factorynav.tasks import episodes as ep
+
+    print("\nper split (from the file's episode_stats and target_split_stats):")
+    print(f"  {'task':24s} {'split':10s} {'episodes':>8s} {'targets':>7s} {'geodesic m mean/median':>22s} "
+          f"{'line blocked':>12s} {'target set clearance m':>22s} {'channels crossed 0/1/2/3':>24s}")
+    for tid, spec in tasks.items():
+        for split in ep.SPLITS:
+            st = payload["episode_stats"][tid][split]
+            geo = st["geodesic_distance_m"]
+            targets = len({e["target_id"] for e in payload["tasks"][tid][split]})
+            clear = (f"{payload['target_split_stats'][f'region{spec.region}'][split]['clearance_m']['mean']:.2f}"
+                     if spec.region else "-")
+            channels = "/".join(str(st["channels_crossed_histogram"][str(n)]) for n in range(4))
+            print(f"  {tid:24s} {split:10s} {st['episodes']:8d} {targets:7d} {geo['mean']:16.1f} /{geo['median']:5.1f}"
+                  f"{st['straight_line_blocked_fraction']:12.2f} {clear:>22s} {channels:>24s}")
 
 
 def cmd_draw_map(args) -> None:
@@ -478,6 +500,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     s = sub.add_parser("tasks", help="list the registered tasks and their episodes")
+    s.add_argument("--stats", action="store_true", help="also each split's episode statistics (lengths, blocked "
+                   "straight lines, target clearance, channels crossed)")
     s.set_defaults(func=cmd_tasks)
 
     s = sub.add_parser("draw", help="the main picture job: factory map + a first-person RGB-D strip")

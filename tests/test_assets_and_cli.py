@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+from factorynav.tasks import episodes as ep
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks import scene_builder as sb
 
@@ -49,6 +50,16 @@ def test_cli_lists_tasks():
     assert out.returncode == 0, out.stderr
     for tid in ("FactoryNav-Region1-v0", "FactoryNav-Region4-v0", "FactoryNav-Full-v0"):
         assert tid in out.stdout
+    stats = _cli("tasks", "--stats")
+    assert stats.returncode == 0, stats.stderr
+    payload = ep.load()
+    for tid, split in (("FactoryNav-Region1-v0", "heldout"), ("FactoryNav-Full-v0", "validation")):
+        row = next(line.split() for line in stats.stdout.splitlines() if line.split()[:2] == [tid, split])
+        st = payload["episode_stats"][tid][split]
+        assert int(row[2]) == st["episodes"] == len(payload["tasks"][tid][split])
+        assert float(row[4]) == round(st["geodesic_distance_m"]["mean"], 1)
+        assert float(row[7]) == round(st["straight_line_blocked_fraction"], 2)
+        assert row[-1] == "/".join(str(st["channels_crossed_histogram"][str(n)]) for n in range(4))
 
 
 @pytest.mark.parametrize("args,message", [

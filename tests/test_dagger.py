@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -318,12 +319,23 @@ def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its
     assert "unknown regions [9]" in capsys.readouterr().err
 
 
+@contextlib.contextmanager
+def _collection_worker(cfg):
+    """This process set up as one DAgger collection worker (its envs and expert), closed afterwards."""
+    dagger._worker_init(dataclasses.asdict(cfg), None)
+    try:
+        yield
+    finally:
+        for env in ("train_env", "val_env"):
+            dagger._W[env].close()
+        dagger._W.clear()
+
+
 def test_a_path_relabelled_with_its_own_target_is_the_recorded_episode_and_copies_share_its_pictures(tmp_path):
     """Relabelling recomputes what depends on the target (its coordinates, R(t-1), the expert's label):
     given the episode's own target it must give back what the env observed, step for step."""
     cfg = dagger.DaggerConfig(task="FactoryNav-Region2-v0", max_episode_steps=40, relabel_targets=2)
-    dagger._worker_init(dataclasses.asdict(cfg), None)
-    try:
+    with _collection_worker(cfg):
         base = dagger._W["train_env"].unwrapped
         episode = dagger._collect_episode(dict(index=3, seed=7, beta=1.0, check=False, weights="", version=0,
                                                relabel=cfg.relabel_targets))
@@ -341,10 +353,6 @@ def test_a_path_relabelled_with_its_own_target_is_the_recorded_episode_and_copie
         cut = dagger.relabelled(a["pose"], a["prev_velocity"], a["pose"][20, :2], dagger._W["expert"], base)
         assert np.hypot(*(a["pose"][cut["length"], :2] - a["pose"][20, :2])) < base.task.arrival_radius
         assert (np.hypot(*(a["pose"][:cut["length"], :2] - a["pose"][20, :2]).T) >= base.task.arrival_radius).all()
-    finally:
-        for env in ("train_env", "val_env"):
-            dagger._W[env].close()
-        dagger._W.clear()
     dagger._save_round(tmp_path / "round_00", [episode])
     pool = dagger._load_round(tmp_path / "round_00")
     assert len(pool) == 3 and all(k in pool[1] for k in (*dagger.OBS_KEYS, "label"))
@@ -358,8 +366,7 @@ def test_action_noise_drives_off_the_expert_path_and_keeps_the_expert_labels(cap
     """DART-style noise perturbs the command that is driven, never the label: every label is the
     expert's action at the pose the robot reached, and V(t-1) shows the noisy command within bounds."""
     cfg = dagger.DaggerConfig(task="FactoryNav-Region2-v0", max_episode_steps=30)
-    dagger._worker_init(dataclasses.asdict(cfg), None)
-    try:
+    with _collection_worker(cfg):
         base = dagger._W["train_env"].unwrapped
         job = dict(index=3, seed=7, beta=1.0, check=False, weights="", version=0)
         plain = dagger._collect_episode(dict(job, noise=0.0))["arrays"]
@@ -373,10 +380,6 @@ def test_action_noise_drives_off_the_expert_path_and_keeps_the_expert_labels(cap
         driven = noisy["prev_velocity"][1:]
         assert np.abs(driven - noisy["label"][:-1]).max() > 0.05  # ... and here it did not
         assert (driven >= ACTION_LOW - 1e-6).all() and (driven <= ACTION_HIGH + 1e-6).all()
-    finally:
-        for env in ("train_env", "val_env"):
-            dagger._W[env].close()
-        dagger._W.clear()
     with pytest.raises(SystemExit):
         dagger.main(["--action-noise", "-0.1"])
     assert "--action-noise must be >= 0" in capsys.readouterr().err

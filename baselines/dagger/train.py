@@ -50,7 +50,7 @@ from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
 RELABELLED_KEYS = ("target", "prev_reward", "label")  # what another target changes in a recorded path
-HALF_RANGE = (np.asarray(ACTION_HIGH, np.float32) - np.asarray(ACTION_LOW, np.float32)) / 2
+HALF_RANGE = (ACTION_HIGH - ACTION_LOW) / 2  # float32: one normalised action unit, in physical units
 
 
 @dataclass
@@ -261,7 +261,7 @@ def _load_round(path: Path) -> list[dict]:
     return episodes
 
 
-_SPAN = (torch.as_tensor(ACTION_HIGH) - torch.as_tensor(ACTION_LOW)) / 2
+_SPAN = torch.as_tensor(HALF_RANGE)
 _LOW = torch.as_tensor(ACTION_LOW)
 
 

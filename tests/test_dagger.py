@@ -265,6 +265,46 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
     assert row["pool_steps"] == sum(len(e["label"]) for k in (0, 2, 3, 4) for e in dagger._load_round(kept[k]))
 
 
+def test_weight_average_warms_up_then_keeps_its_decay():
+    torch.manual_seed(0)
+    a, b = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
+    avg = dagger.WeightAverage(a, decay=0.999)
+    start = [p.clone() for p in avg.net.parameters()]
+    avg.update(b)  # first update: decay min(0.999, 1/10) = 0.1
+    for s, q, p in zip(start, avg.net.parameters(), b.parameters()):
+        torch.testing.assert_close(q, 0.1 * s + 0.9 * p)
+    late = dagger.WeightAverage(a, decay=0.999, updates=10**6)  # long warmed up: the decay itself
+    late.update(b)
+    for s, q, p in zip(start, late.net.parameters(), b.parameters()):
+        torch.testing.assert_close(q, 0.999 * s + 0.001 * p)
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), start))  # the source net is not touched
+
+
+def test_averaged_student_acts_ships_and_resumes_exactly(tmp_path):
+    """With --ema-decay the average is the checkpoints' `model` (what agents, ship and re-scoring read),
+    the fitted weights travel as `fit_model`, and a run cut after round 1 ends where an uncut run does."""
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=3, episodes_per_round=2,
+                              check_episodes=1, validation_episodes=1, min_rounds=0, max_episode_steps=40,
+                              workers=1, epochs_per_round=2, ema_decay=0.99, wandb_mode="disabled")
+    whole = dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "whole")))
+    dagger.train(dataclasses.replace(cfg, rounds=1, run_dir=str(tmp_path / "cut")))
+    cut = dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "cut")))
+    assert whole["round"] == cut["round"] == 2 and whole["env_steps"] == cut["env_steps"]
+    a = torch.load(tmp_path / "whole" / "last.pt", weights_only=False)
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=False)
+    assert a["averaged_updates"] == b["averaged_updates"] > 0
+    for key in ("model", "fit_model"):
+        assert all(torch.equal(a[key][k], b[key][k]) for k in a[key]), key
+    assert any(not torch.equal(a["model"][k], a["fit_model"][k]) for k in a["model"])
+    meta = dagger.ship(tmp_path / "whole", tmp_path / "models")
+    shipped = torch.load(tmp_path / "models" / "region1.pt", weights_only=True)
+    best = torch.load(tmp_path / "whole" / "best.pt", weights_only=False)
+    assert all(torch.equal(shipped["model"][k], best["model"][k]) for k in best["model"])
+    assert "--ema-decay 0.99" in meta["command"]
+    with pytest.raises(SystemExit):
+        dagger.main(["--ema-decay", "1.0", "--run-dir", str(tmp_path / "bad")])
+
+
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):
     log = tmp_path / "log.jsonl"
     log.write_text("".join(json.dumps({"round": r}) + "\n" for r in (1, 2, 3)) + '{"round": 4, "tor')

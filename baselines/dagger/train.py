@@ -16,7 +16,8 @@ which labels every state the student visits. Each round:
 2. fit: `epochs_per_round` passes of behaviour cloning over the whole pool (at most
    `fit_samples_per_round` steps, so a round's cost stops growing with the pool), whole episodes from a
    zero LSTM state in `window`-step truncated-backprop windows, MSE between the student's squashed
-   mean action and the label in normalised action units;
+   mean action and the label in normalised action units; with `ema_decay`, a Polyak average of the
+   weights over fitting steps is the student that drives the next round, is validated and ships;
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
    benchmark's own `run_episode`; the best validation success (ties: the better SPL) is kept as `best.pt` (the paper's rule
    "new-target success decides whether training goes on", on targets the scores never use), and the
@@ -32,6 +33,7 @@ an empty pool), says which are missing, and its log's `pool_steps` shows what ea
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
@@ -67,6 +69,7 @@ class DaggerConfig:
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
+    ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
     expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
@@ -319,8 +322,28 @@ def mirrored(episode: dict) -> dict:
                 label=episode["label"] * flip)
 
 
-def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> float:
-    """Behaviour cloning on the pool; returns the mean per-window loss."""
+class WeightAverage:
+    """A Polyak (exponential moving) average of a network's weights, updated after every fitting
+    step: at a constant learning rate the last steps' noise moves a student's validation success by
+    several points from one round to the next, and the average less so. The decay warms up as
+    min(decay, (1 + n) / (10 + n)) after n updates, so a new run's average does not sit on the
+    random initial weights for thousands of steps."""
+
+    def __init__(self, net: torch.nn.Module, decay: float, updates: int = 0):
+        self.net, self.decay, self.updates = copy.deepcopy(net).eval(), decay, updates
+
+    def update(self, net: torch.nn.Module) -> None:
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        with torch.no_grad():
+            for a, p in zip(self.net.parameters(), net.parameters()):
+                a.mul_(d).add_(p, alpha=1 - d)
+        self.updates += 1
+
+
+def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator,
+        average: WeightAverage | None = None) -> float:
+    """Behaviour cloning on the pool; returns the mean per-window loss. `average` follows the
+    weights after every step."""
     net.train()
     losses: list[float] = []
     for idx in _batches(pool, cfg, rng):
@@ -331,6 +354,8 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.r
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
             opt.step()
+            if average is not None:
+                average.update(net)
             losses.append(loss.item())
     net.eval()
     return float(np.mean(losses)) if losses else float("nan")
@@ -355,8 +380,11 @@ def _save(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
-def _payload(net, opt, cfg, state, rng) -> dict:
-    return dict(model=net.state_dict(), optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
+def _payload(net, opt, cfg, state, rng, average=None) -> dict:
+    """`model` is always the student that acts (the average when there is one, so every reader of a
+    checkpoint gets it); the fitted weights, when they differ, are `fit_model`, for a resume."""
+    extra = {} if average is None else dict(fit_model=net.state_dict(), averaged_updates=average.updates)
+    return dict(model=(net if average is None else average.net).state_dict(), **extra, optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
                 update=state["round"], state=dict(state), rng=rng.bit_generator.state,
                 torch_rng=torch.get_rng_state(), recipe="dagger")
 
@@ -406,6 +434,13 @@ def train(cfg: DaggerConfig) -> dict:
                  rounds_since_best=0, wall_s=0.0, done=False)
     last = run_dir / "last.pt"
     ck = resume(last, cfg.task, net, opt, rng, cfg.lr)
+    # the average starts from the student that acted last; a run that had one fits on from its own weights
+    average = None
+    if cfg.ema_decay > 0:
+        average = WeightAverage(net, cfg.ema_decay, (ck or {}).get("averaged_updates", 0))
+        if ck is not None and "fit_model" in ck:
+            net.load_state_dict(ck["fit_model"])
+    acting = net if average is None else average.net
     if ck is not None:
         state.update(ck["state"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)
@@ -445,7 +480,7 @@ def train(cfg: DaggerConfig) -> dict:
         while state["round"] < cfg.rounds:
             t0 = time.perf_counter()
             r = state["round"]
-            torch.save(net.state_dict(), weights)
+            torch.save(acting.state_dict(), weights)
             beta = cfg.beta(r)
             n_mixed = cfg.expert_episodes if r == 0 else cfg.episodes_per_round
             n_check = 0 if r == 0 else cfg.check_episodes
@@ -461,16 +496,16 @@ def train(cfg: DaggerConfig) -> dict:
             saved = run_dir / "data" / f"round_{r:02d}"
             _save_round(saved, episodes)
             pool += _load_round(saved)  # memory-mapped, like the rest
-            before = disagreement(net, [e["arrays"] for e in episodes], cfg)
+            before = disagreement(acting, [e["arrays"] for e in episodes], cfg)
             # 2. fit
             t1 = time.perf_counter()
             torch.set_num_threads(cfg.fit_threads)
-            loss = fit(net, opt, pool, cfg, rng)
+            loss = fit(net, opt, pool, cfg, rng, average)
             torch.set_num_threads(cfg.torch_threads)
             t_fit = time.perf_counter() - t1
             # 3. validate on the validation split (never the scored held-out split)
             t2 = time.perf_counter()
-            torch.save(net.state_dict(), weights)
+            torch.save(acting.state_dict(), weights)
             val, val_spl = _validation_check(workers, weights, r + 1, cfg, n_val)
             t_val = time.perf_counter() - t2
             checks = [e for e in episodes if e["check"]]
@@ -483,7 +518,7 @@ def train(cfg: DaggerConfig) -> dict:
                          wall_s=state["wall_s"] + time.perf_counter() - t0)
             if _better(val, val_spl, state):
                 state.update(best_validation=val, best_validation_spl=val_spl, rounds_since_best=0)
-                _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng))
+                _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng, average))
             else:
                 state["rounds_since_best"] += 1
             row = dict(round=r + 1, beta=beta, episodes=len(episodes), env_steps=state["env_steps"],
@@ -496,7 +531,7 @@ def train(cfg: DaggerConfig) -> dict:
                        env_steps_per_s=round(steps / t_collect, 1), wall_s=round(state["wall_s"], 1))
             stop = _stopped_by_rule(state, cfg, val)
             state["done"] = stop or state["round"] >= cfg.rounds
-            _save(last, _payload(net, opt, cfg, state, rng))
+            _save(last, _payload(net, opt, cfg, state, rng, average))
             log.write(json.dumps(row) + "\n")
             log.flush()
             if wb:
@@ -645,6 +680,8 @@ def main(argv=None) -> None:
     cfg = DaggerConfig(**args)
     if not cfg.action_noise >= 0:
         p.error(f"--action-noise must be >= 0 (a standard deviation in normalised action units), got {cfg.action_noise}")
+    if not 0 <= cfg.ema_decay < 1:
+        p.error(f"--ema-decay must be in [0, 1) (0: no averaging; 0.999 averages over about 1,000 fitting steps), got {cfg.ema_decay}")
     if not ship_only:
         train(cfg)
     if ship_after or ship_only:

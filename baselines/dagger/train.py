@@ -384,8 +384,8 @@ def _payload(net, opt, cfg, state, rng, average=None) -> dict:
     """`model` is always the student that acts (the average when there is one, so every reader of a
     checkpoint gets it); the fitted weights, when they differ, are `fit_model`, for a resume."""
     extra = {} if average is None else dict(fit_model=net.state_dict(), averaged_updates=average.updates)
-    return dict(model=(net if average is None else average.net).state_dict(), **extra, optimizer=opt.state_dict(), config=dataclasses.asdict(cfg),
-                update=state["round"], state=dict(state), rng=rng.bit_generator.state,
+    return dict(model=(net if average is None else average.net).state_dict(), **extra, optimizer=opt.state_dict(),
+                config=dataclasses.asdict(cfg), update=state["round"], state=dict(state), rng=rng.bit_generator.state,
                 torch_rng=torch.get_rng_state(), recipe="dagger")
 
 

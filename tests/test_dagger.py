@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import re
 import shutil
 import time
 
@@ -201,8 +202,14 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
     agent = LSTMDaggerAgent(checkpoint=str(tmp_path / "run" / "last.pt"))
     assert dagger.disagreement(agent.net, pool, cfg) < dagger.disagreement(fresh, pool, cfg)
     # a finished run resumes to nothing, with its log intact
+    capsys.readouterr()
     again = dagger.train(cfg)
     assert again["round"] == 2
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 2
+    assert re.search(r"is finished: (all 2 rounds are done; a larger --rounds|its best validation success)", capsys.readouterr().out)
+    # a run stopped by the patience rule says so, and which option lets it go on, instead of returning silently
+    dagger.train(dataclasses.replace(cfg, rounds=3, patience=0, stop_at=1.01))
+    assert "the --patience of 0; a larger --patience lets it go on" in capsys.readouterr().out
     assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 2
     meta = dagger.ship(tmp_path / "run", tmp_path / "models")
     assert (tmp_path / "models" / "region1.pt").is_file()

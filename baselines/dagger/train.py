@@ -448,7 +448,8 @@ def train(cfg: DaggerConfig) -> dict:
     n_val = min(cfg.validation_episodes, len(episodes_for(cfg.task, "validation")))
     rescore = ck is not None and state.get("validation_episodes", 50) != n_val and (run_dir / "best.pt").exists()
     if not rescore and (_stopped_by_rule(state, cfg) or state["round"] >= cfg.rounds):
-        return state  # finished; a run that only ran out of rounds goes on when given more (--rounds)
+        print(f"{run_dir} is finished: {_finished_because(state, cfg)}", flush=True)
+        return state
     pool: list[dict] = []
     missing = []
     for k in range(state["round"]):
@@ -476,6 +477,7 @@ def train(cfg: DaggerConfig) -> dict:
             state["wall_s"] += time.perf_counter() - t0
             print(f"best.pt re-scored on {n_val} validation episodes: {state['best_validation']:.2f}", flush=True)
             if _stopped_by_rule(state, cfg):
+                print(f"{run_dir} is finished: {_finished_because(state, cfg)}", flush=True)
                 return state
         while state["round"] < cfg.rounds:
             t0 = time.perf_counter()
@@ -644,6 +646,18 @@ def _stopped_by_rule(state: dict, cfg: DaggerConfig, last_validation: float | No
     if cfg.total_env_steps is not None and state["env_steps"] >= cfg.total_env_steps:
         return True
     return (val >= cfg.stop_at or state["rounds_since_best"] >= cfg.patience) and state["round"] >= cfg.min_rounds
+
+
+def _finished_because(state: dict, cfg: DaggerConfig) -> str:
+    """Why a resumed run has nothing to do, and which option would let it go on."""
+    if cfg.total_env_steps is not None and state["env_steps"] >= cfg.total_env_steps:
+        return f"its budget of {cfg.total_env_steps} env steps is spent (--total-env-steps)"
+    if state["round"] >= cfg.min_rounds and state["best_validation"] >= cfg.stop_at:
+        return f"its best validation success {state['best_validation']:.2f} reached --stop-at {cfg.stop_at}"
+    if state["round"] >= cfg.min_rounds and state["rounds_since_best"] >= cfg.patience:
+        return (f"{state['rounds_since_best']} rounds without a better validation check, the --patience of "
+                f"{cfg.patience}; a larger --patience lets it go on")
+    return f"all {cfg.rounds} rounds are done; a larger --rounds lets it go on"
 
 
 def config_from_dict(d: dict) -> DaggerConfig:

@@ -287,7 +287,7 @@ def test_weight_average_warms_up_then_keeps_its_decay():
     assert all(torch.equal(p, q) for p, q in zip(a.parameters(), start))  # the source net is not touched
 
 
-def test_averaged_student_acts_ships_and_resumes_exactly(tmp_path):
+def test_averaged_student_acts_ships_and_resumes_exactly(tmp_path, capsys):
     """With --ema-decay the average is the checkpoints' `model` (what agents, ship and re-scoring read),
     the fitted weights travel as `fit_model`, and a run cut after round 1 ends where an uncut run does."""
     cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=3, episodes_per_round=2,
@@ -308,8 +308,10 @@ def test_averaged_student_acts_ships_and_resumes_exactly(tmp_path):
     best = torch.load(tmp_path / "whole" / "best.pt", weights_only=False)
     assert all(torch.equal(shipped["model"][k], best["model"][k]) for k in best["model"])
     assert "--ema-decay 0.99" in meta["command"]
+    capsys.readouterr()
     with pytest.raises(SystemExit):
         dagger.main(["--ema-decay", "1.0", "--run-dir", str(tmp_path / "bad")])
+    assert "--ema-decay must be in [0, 1)" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):

@@ -639,25 +639,31 @@ def write_models_readme(models_dir: Path) -> Path:
     return path
 
 
-def _stopped_by_rule(state: dict, cfg: DaggerConfig, last_validation: float | None = None) -> bool:
-    """The paper's rule on validation success: stop at `stop_at`, or after `patience` rounds without
-    a better check (never before `min_rounds`)."""
+def _stop_reason(state: dict, cfg: DaggerConfig, last_validation: float | None = None) -> str | None:
+    """Why the paper's rule on validation success ends the run (None: it goes on): stop at
+    `stop_at`, or after `patience` rounds without a better check (never before `min_rounds`), or
+    when an equal-budget run has spent its env steps. The reason names the option that would let it go on."""
     val = state["best_validation"] if last_validation is None else last_validation
     if cfg.total_env_steps is not None and state["env_steps"] >= cfg.total_env_steps:
-        return True
-    return (val >= cfg.stop_at or state["rounds_since_best"] >= cfg.patience) and state["round"] >= cfg.min_rounds
+        return f"its budget of {cfg.total_env_steps} env steps is spent (--total-env-steps)"
+    if state["round"] < cfg.min_rounds:
+        return None
+    if val >= cfg.stop_at:
+        which = "best " if last_validation is None else "last "
+        return f"its {which}validation success {val:.2f} reached --stop-at {cfg.stop_at}"
+    if state["rounds_since_best"] >= cfg.patience:
+        return (f"{state['rounds_since_best']} rounds without a better validation check, the --patience of "
+                f"{cfg.patience}; a larger --patience lets it go on")
+    return None
+
+
+def _stopped_by_rule(state: dict, cfg: DaggerConfig, last_validation: float | None = None) -> bool:
+    return _stop_reason(state, cfg, last_validation) is not None
 
 
 def _finished_because(state: dict, cfg: DaggerConfig) -> str:
     """Why a resumed run has nothing to do, and which option would let it go on."""
-    if cfg.total_env_steps is not None and state["env_steps"] >= cfg.total_env_steps:
-        return f"its budget of {cfg.total_env_steps} env steps is spent (--total-env-steps)"
-    if state["round"] >= cfg.min_rounds and state["best_validation"] >= cfg.stop_at:
-        return f"its best validation success {state['best_validation']:.2f} reached --stop-at {cfg.stop_at}"
-    if state["round"] >= cfg.min_rounds and state["rounds_since_best"] >= cfg.patience:
-        return (f"{state['rounds_since_best']} rounds without a better validation check, the --patience of "
-                f"{cfg.patience}; a larger --patience lets it go on")
-    return f"all {cfg.rounds} rounds are done; a larger --rounds lets it go on"
+    return _stop_reason(state, cfg) or f"all {cfg.rounds} rounds are done; a larger --rounds lets it go on"
 
 
 def config_from_dict(d: dict) -> DaggerConfig:

@@ -125,7 +125,7 @@ def test_fit_windows_equal_one_unroll_of_each_episode():
             x = preprocess({k: e[k][:, None] for k in dagger.OBS_KEYS})
             feat, _ = net.unroll(x, torch.zeros(len(e["label"]), 1, dtype=torch.bool), net.initial_state(1))
             ref.append(torch.tanh(net.mean(feat[:, 0])))
-        got = torch.cat([p for p, _ in dagger._windows(net, pool, window=8)])
+        got = torch.cat([p for p, *_ in dagger._windows(net, pool, window=8)])
     # windows are time-major across the batch; compare as sets of rows per episode
     order = [(j, t) for t0 in range(0, 40, 8) for j, e in enumerate(pool) for t in range(t0, min(t0 + 8, len(e["label"])))]
     by_episode = {j: [] for j in range(len(pool))}
@@ -171,6 +171,42 @@ def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
     dagger._batches([e, e], cfg, r2)
     assert r1.random() != r2.random()
 
+
+
+def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_the_world(occupancy):
+    from factorynav.tasks.lidar import GridLidar
+
+    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS, max_range=dagger.SCAN_RANGE_M)
+    n = dagger.SCAN_BEAMS
+    # the mirror maps beam i to the beam at the negated angle
+    angle = lidar.angles.numpy()
+    for i in range(n):
+        assert math.isclose(math.remainder(angle[(-i) % n] + angle[i], 2 * math.pi), 0.0, abs_tol=1e-5)
+    rng = np.random.default_rng(3)
+    e = _fake_episode(rng, 5)
+    e["scan"] = rng.random((5, n)).astype(np.float16)
+    m = dagger.mirrored(e)["scan"]
+    assert all(np.array_equal(m[:, i], e["scan"][:, (-i) % n]) for i in range(n))
+    # a learnable scan (one fixed pattern round the robot) is learned, the imitation loss is still the
+    # one returned, episodes without a scan fit too, and the loss reaches the shared CNN-LSTM
+    pool = [_fake_episode(rng, int(k)) for k in rng.integers(10, 40, 8)]
+    pattern = np.linspace(0.1, 0.9, n, dtype=np.float32)
+    for ep_ in pool[:6]:
+        ep_["scan"] = np.tile(pattern, (len(ep_["label"]), 1)).astype(np.float16)
+    cfg = dagger.DaggerConfig(epochs_per_round=10, batch_episodes=4, fit_samples_per_round=10**6, lr=3e-3)
+    nets = []
+    for weight in (1.0, 0.0):
+        torch.manual_seed(0)
+        net = LocalRegionNet().eval()
+        scan = dagger.ScanAuxiliary(cfg.net.lstm_hidden, weight, cfg.lr)
+        loss = dagger.fit(net, torch.optim.Adam(net.parameters(), lr=cfg.lr), pool, cfg, np.random.default_rng(4),
+                          scan=scan)
+        assert math.isfinite(loss) and len(scan.losses) > 10
+        nets.append(net)
+        if weight:
+            first, last = np.mean(scan.losses[:3]), np.mean(scan.losses[-3:])
+            assert last < 0.3 * first, (first, last)
+    assert any(not torch.equal(a, b) for a, b in zip(nets[0].lstm.parameters(), nets[1].lstm.parameters()))
 
 def test_beta_schedule():
     cfg = dagger.DaggerConfig(betas=(0.5, 0.25))
@@ -313,6 +349,38 @@ def test_averaged_student_acts_ships_and_resumes_exactly(tmp_path, capsys):
         dagger.main(["--ema-decay", "1.0", "--run-dir", str(tmp_path / "bad")])
     assert "--ema-decay must be in [0, 1)" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
+
+
+def test_scan_auxiliary_run_records_the_scan_resumes_exactly_and_never_ships_its_head(tmp_path, capsys, occupancy):
+    from factorynav.tasks.lidar import GridLidar
+
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=3, episodes_per_round=2,
+                              check_episodes=1, validation_episodes=1, min_rounds=0, max_episode_steps=40,
+                              workers=1, epochs_per_round=2, aux_scan_weight=0.5, wandb_mode="disabled")
+    whole = dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "whole")))
+    dagger.train(dataclasses.replace(cfg, rounds=1, run_dir=str(tmp_path / "cut")))
+    cut = dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "cut")))
+    assert whole["env_steps"] == cut["env_steps"]
+    a = torch.load(tmp_path / "whole" / "last.pt", weights_only=False)
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=False)
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    assert all(torch.equal(a["scan_head"]["head"][k], b["scan_head"]["head"][k]) for k in a["scan_head"]["head"])
+    # the recorded scan is the grid's, at the pose where each observation was taken
+    data = dagger._load_round(tmp_path / "whole" / "data" / "round_01")
+    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS, max_range=dagger.SCAN_RANGE_M)
+    for e in data:
+        want = lidar.scan(np.asarray(e["pose"])) / dagger.SCAN_RANGE_M
+        np.testing.assert_allclose(np.asarray(e["scan"], np.float32), want, atol=2e-3)
+        assert e["scan"].shape == (len(e["label"]), dagger.SCAN_BEAMS)
+    rows = [json.loads(x) for x in (tmp_path / "whole" / "log.jsonl").read_text().splitlines()]
+    assert all(r["scan_loss"] > 0 for r in rows)
+    meta = dagger.ship(tmp_path / "whole", tmp_path / "models")
+    shipped = torch.load(tmp_path / "models" / "region1.pt", weights_only=True)
+    assert "scan_head" not in shipped and "--aux-scan-weight 0.5" in meta["command"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        dagger.main(["--aux-scan-weight", "-1", "--run-dir", str(tmp_path / "bad")])
+    assert "--aux-scan-weight must be >= 0" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 def test_log_is_cut_back_to_the_checkpoint(tmp_path):
     log = tmp_path / "log.jsonl"

@@ -18,6 +18,8 @@ which labels every state the student visits. Each round:
    zero LSTM state in `window`-step truncated-backprop windows, MSE between the student's squashed
    mean action and the label in normalised action units; with `ema_decay`, a Polyak average of the
    weights over fitting steps is the student that drives the next round, is validated and ships;
+   with `aux_scan_weight`, a training-only head also predicts from the LSTM's output a short-range
+   scan all round the robot (`ScanAuxiliary`), so the memory must keep what the camera no longer sees;
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
    benchmark's own `run_episode`; the best validation success (ties: the better SPL) is kept as `best.pt` (the paper's rule
    "new-target success decides whether training goes on", on targets the scores never use), and the
@@ -70,6 +72,7 @@ class DaggerConfig:
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
+    aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
     expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
@@ -114,6 +117,10 @@ def _worker_init(cfg_dict: dict, episodes_path: str | None) -> None:
     _W["expert"] = CostToGoExpert(_W["train_env"].unwrapped.occupancy, min_clearance=cfg.expert_min_clearance,
                                   slow_clearance=cfg.expert_slow_clearance or None)
     _W["train_targets"] = sorted({tuple(e["target"]) for e in _W["train_env"].unwrapped.episodes})
+    if cfg.aux_scan_weight > 0:
+        from factorynav.tasks.lidar import GridLidar
+
+        _W["scan"] = GridLidar(_W["train_env"].unwrapped.occupancy, beams=SCAN_BEAMS, max_range=SCAN_RANGE_M)
 
 
 def _load_student(weights: str, version: int) -> LocalRegionNet:
@@ -160,6 +167,8 @@ def _collect_episode(job: dict) -> dict:
     arrays = {k: np.stack(v) for k, v in steps.items()}
     arrays["depth"] = arrays["depth"].astype(np.float16)
     arrays["pose"] = np.array(poses, dtype=np.float32)  # not observed: kept so a path can be relabelled
+    if "scan" in _W:  # not observed either: the auxiliary loss's target, in [0, 1] of SCAN_RANGE_M
+        arrays["scan"] = (_W["scan"].scan(arrays["pose"]) / SCAN_RANGE_M).astype(np.float16)
     others = [t for t in _W["train_targets"] if math.dist(t, target) > base.task.arrival_radius]
     picks = rng.permutation(len(others))[:job.get("relabel", 0)]
     relabels = [r for r in (relabelled(arrays["pose"], arrays["prev_velocity"], others[i], expert, base) for i in picks)
@@ -290,8 +299,9 @@ def _batches(pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator) -> l
 
 
 def _windows(net: LocalRegionNet, batch: list[dict], window: int):
-    """Yield (squashed mean actions, normalised labels) of every real step, `window` steps at a time,
-    whole episodes from a zero LSTM state; the state is carried (detached) across windows."""
+    """Yield (squashed mean actions, normalised labels, LSTM outputs, (t, j) rows) of every real step,
+    `window` steps at a time, whole episodes from a zero LSTM state; the state is carried (detached)
+    across windows."""
     length = max(len(e["label"]) for e in batch)
     valid = torch.zeros(length, len(batch), dtype=torch.bool)
     for j, e in enumerate(batch):
@@ -306,8 +316,9 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int):
         emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
         emb[t_idx, j_idx] = net.embed(x)
         feat, state = net.lstm(emb, state)
-        yield (torch.tanh(net.mean(feat[t_idx, j_idx])),
-               normalised(torch.as_tensor(np.stack([batch[j]["label"][t] for t, j in rows]))))
+        feat = feat[t_idx, j_idx]
+        yield (torch.tanh(net.mean(feat)),
+               normalised(torch.as_tensor(np.stack([batch[j]["label"][t] for t, j in rows]))), feat, rows)
         state = (state[0].detach(), state[1].detach())
 
 
@@ -317,9 +328,47 @@ def mirrored(episode: dict) -> dict:
     turn command and the turn label gives a consistent episode of a mirrored world (R(t-1) is
     unchanged: eq. 2 depends on the turn rate only through its square)."""
     flip = np.float32([1.0, -1.0])
-    return dict(episode, rgb=episode["rgb"][:, :, ::-1], depth=episode["depth"][:, :, ::-1],
-                target=episode["target"] * flip, prev_velocity=episode["prev_velocity"] * flip,
-                label=episode["label"] * flip)
+    out = dict(episode, rgb=episode["rgb"][:, :, ::-1], depth=episode["depth"][:, :, ::-1],
+               target=episode["target"] * flip, prev_velocity=episode["prev_velocity"] * flip,
+               label=episode["label"] * flip)
+    if "scan" in episode:  # beam i looks at angle 2*pi*i/N counter-clockwise; its mirror image is beam -i
+        out["scan"] = np.roll(episode["scan"][:, ::-1], 1, axis=1)
+    return out
+
+
+SCAN_BEAMS = 24  # every 15 degrees all round: the sides and the back, which the camera never sees
+SCAN_RANGE_M = 3.0  # what the next few seconds of driving can hit; farther reads as 3 m
+
+
+class ScanAuxiliary:
+    """A training-only head (its own optimizer) that predicts, from the LSTM's output, the range scan
+    all round the robot, cast on the occupancy grid at the recorded pose. The student's held-out
+    collisions are with corners beside it, out of the camera's view: this loss makes the shared
+    CNN-LSTM keep what it saw of them (an auxiliary task, as depth prediction in Mirowski et al.
+    2017). The head never acts and never ships; `model` stays the Fig. 1 network."""
+
+    def __init__(self, hidden: int, weight: float, lr: float):
+        self.head = torch.nn.Linear(hidden, SCAN_BEAMS)
+        self.opt = torch.optim.Adam(self.head.parameters(), lr=lr)
+        self.weight = weight
+        self.losses: list[float] = []
+
+    def loss(self, feat: torch.Tensor, rows: list, batch: list[dict]) -> torch.Tensor | None:
+        """Mean squared error over beams, on the rows whose episode has a scan (None: none has)."""
+        have = [i for i, (_, j) in enumerate(rows) if "scan" in batch[j]]
+        if not have:
+            return None
+        target = torch.as_tensor(np.stack([batch[rows[i][1]]["scan"][rows[i][0]] for i in have]), dtype=torch.float32)
+        loss = ((torch.sigmoid(self.head(feat[have])) - target) ** 2).mean()
+        self.losses.append(loss.item())
+        return loss
+
+    def state_dict(self) -> dict:
+        return dict(head=self.head.state_dict(), optimizer=self.opt.state_dict())
+
+    def load_state_dict(self, d: dict) -> None:
+        self.head.load_state_dict(d["head"])
+        self.opt.load_state_dict(d["optimizer"])
 
 
 class WeightAverage:
@@ -341,19 +390,26 @@ class WeightAverage:
 
 
 def fit(net: LocalRegionNet, opt, pool: list[dict], cfg: DaggerConfig, rng: np.random.Generator,
-        average: WeightAverage | None = None) -> float:
-    """Behaviour cloning on the pool; returns the mean per-window loss. `average` follows the
-    weights after every step."""
+        average: WeightAverage | None = None, scan: ScanAuxiliary | None = None) -> float:
+    """Behaviour cloning on the pool; returns the mean per-window imitation loss. `average` follows
+    the weights after every step; `scan` adds its weighted loss (and keeps its own mean)."""
     net.train()
     losses: list[float] = []
+    if scan is not None:
+        scan.losses = []
     for idx in _batches(pool, cfg, rng):
         batch = [mirrored(pool[i]) if cfg.mirror and rng.random() < 0.5 else pool[i] for i in idx]
-        for pred, labels in _windows(net, batch, cfg.window):
+        for pred, labels, feat, rows in _windows(net, batch, cfg.window):
             loss = ((pred - labels) ** 2).sum(-1).mean()
+            extra = scan.loss(feat, rows, batch) if scan is not None else None
             opt.zero_grad()
-            loss.backward()
+            if extra is not None:
+                scan.opt.zero_grad()
+            (loss if extra is None else loss + scan.weight * extra).backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
             opt.step()
+            if extra is not None:
+                scan.opt.step()
             if average is not None:
                 average.update(net)
             losses.append(loss.item())
@@ -367,7 +423,7 @@ def disagreement(net: LocalRegionNet, episodes: list[dict], cfg: DaggerConfig) -
     total, n = 0.0, 0
     with torch.no_grad():
         for b0 in range(0, len(episodes), cfg.batch_episodes):
-            for pred, labels in _windows(net, episodes[b0:b0 + cfg.batch_episodes], cfg.window):
+            for pred, labels, _, _ in _windows(net, episodes[b0:b0 + cfg.batch_episodes], cfg.window):
                 total += float(((pred - labels) ** 2).sum(-1).sum())
                 n += len(labels)
     return total / max(n, 1)
@@ -380,10 +436,13 @@ def _save(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
-def _payload(net, opt, cfg, state, rng, average=None) -> dict:
+def _payload(net, opt, cfg, state, rng, average=None, scan=None) -> dict:
     """`model` is always the student that acts (the average when there is one, so every reader of a
-    checkpoint gets it); the fitted weights, when they differ, are `fit_model`, for a resume."""
+    checkpoint gets it); the fitted weights, when they differ, are `fit_model`, for a resume; the
+    auxiliary scan head, when there is one, is `scan_head` (never shipped)."""
     extra = {} if average is None else dict(fit_model=net.state_dict(), averaged_updates=average.updates)
+    if scan is not None:
+        extra["scan_head"] = scan.state_dict()
     return dict(model=(net if average is None else average.net).state_dict(), **extra, optimizer=opt.state_dict(),
                 config=dataclasses.asdict(cfg), update=state["round"], state=dict(state), rng=rng.bit_generator.state,
                 torch_rng=torch.get_rng_state(), recipe="dagger")
@@ -441,6 +500,13 @@ def train(cfg: DaggerConfig) -> dict:
         if ck is not None and "fit_model" in ck:
             net.load_state_dict(ck["fit_model"])
     acting = net if average is None else average.net
+    scan = None
+    if cfg.aux_scan_weight > 0:  # a stretch that turns it on starts a new head
+        scan = ScanAuxiliary(cfg.net.lstm_hidden, cfg.aux_scan_weight, cfg.lr)
+        if ck is not None and "scan_head" in ck:
+            scan.load_state_dict(ck["scan_head"])
+            for group in scan.opt.param_groups:
+                group["lr"] = cfg.lr
     if ck is not None:
         state.update(ck["state"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)
@@ -502,7 +568,7 @@ def train(cfg: DaggerConfig) -> dict:
             # 2. fit
             t1 = time.perf_counter()
             torch.set_num_threads(cfg.fit_threads)
-            loss = fit(net, opt, pool, cfg, rng, average)
+            loss = fit(net, opt, pool, cfg, rng, average, scan)
             torch.set_num_threads(cfg.torch_threads)
             t_fit = time.perf_counter() - t1
             # 3. validate on the validation split (never the scored held-out split)
@@ -520,7 +586,7 @@ def train(cfg: DaggerConfig) -> dict:
                          wall_s=state["wall_s"] + time.perf_counter() - t0)
             if _better(val, val_spl, state):
                 state.update(best_validation=val, best_validation_spl=val_spl, rounds_since_best=0)
-                _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng, average))
+                _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng, average, scan))
             else:
                 state["rounds_since_best"] += 1
             row = dict(round=r + 1, beta=beta, episodes=len(episodes), env_steps=state["env_steps"],
@@ -531,9 +597,11 @@ def train(cfg: DaggerConfig) -> dict:
                        mixed_success=float(np.mean([e["success"] for e in episodes if not e["check"]])),
                        collect_s=round(t_collect, 1), fit_s=round(t_fit, 1), validate_s=round(t_val, 1),
                        env_steps_per_s=round(steps / t_collect, 1), wall_s=round(state["wall_s"], 1))
+            if scan is not None and scan.losses:
+                row["scan_loss"] = float(np.mean(scan.losses))
             stop = _stopped_by_rule(state, cfg, val)
             state["done"] = stop or state["round"] >= cfg.rounds
-            _save(last, _payload(net, opt, cfg, state, rng, average))
+            _save(last, _payload(net, opt, cfg, state, rng, average, scan))
             log.write(json.dumps(row) + "\n")
             log.flush()
             if wb:
@@ -702,6 +770,8 @@ def main(argv=None) -> None:
         p.error(f"--action-noise must be >= 0 (a standard deviation in normalised action units), got {cfg.action_noise}")
     if not 0 <= cfg.ema_decay < 1:
         p.error(f"--ema-decay must be in [0, 1) (0: no averaging; 0.999 averages over about 1,000 fitting steps), got {cfg.ema_decay}")
+    if not cfg.aux_scan_weight >= 0:
+        p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not ship_only:
         train(cfg)
     if ship_after or ship_only:

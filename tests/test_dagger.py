@@ -176,7 +176,7 @@ def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
 def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_the_world(occupancy):
     from factorynav.tasks.lidar import GridLidar
 
-    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS, max_range=dagger.SCAN_RANGE_M)
+    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS)
     n = dagger.SCAN_BEAMS
     # the mirror maps beam i to the beam at the negated angle
     angle = lidar.angles.numpy()
@@ -356,7 +356,8 @@ def test_scan_auxiliary_run_records_the_scan_resumes_exactly_and_never_ships_its
 
     cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=3, episodes_per_round=2,
                               check_episodes=1, validation_episodes=1, min_rounds=0, max_episode_steps=40,
-                              workers=1, epochs_per_round=2, aux_scan_weight=0.5, wandb_mode="disabled")
+                              workers=1, epochs_per_round=2, aux_scan_weight=0.5, aux_scan_range=1.5,
+                              wandb_mode="disabled")
     whole = dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "whole")))
     dagger.train(dataclasses.replace(cfg, rounds=1, run_dir=str(tmp_path / "cut")))
     cut = dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "cut")))
@@ -367,16 +368,16 @@ def test_scan_auxiliary_run_records_the_scan_resumes_exactly_and_never_ships_its
     assert all(torch.equal(a["scan_head"]["head"][k], b["scan_head"]["head"][k]) for k in a["scan_head"]["head"])
     # the recorded scan is the grid's, at the pose where each observation was taken
     data = dagger._load_round(tmp_path / "whole" / "data" / "round_01")
-    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS, max_range=dagger.SCAN_RANGE_M)
+    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS, max_range=1.5)
     for e in data:
-        want = lidar.scan(np.asarray(e["pose"])) / dagger.SCAN_RANGE_M
+        want = lidar.scan(np.asarray(e["pose"])) / 1.5
         np.testing.assert_allclose(np.asarray(e["scan"], np.float32), want, atol=2e-3)
         assert e["scan"].shape == (len(e["label"]), dagger.SCAN_BEAMS)
     rows = [json.loads(x) for x in (tmp_path / "whole" / "log.jsonl").read_text().splitlines()]
     assert all(r["scan_loss"] > 0 for r in rows)
     meta = dagger.ship(tmp_path / "whole", tmp_path / "models")
     shipped = torch.load(tmp_path / "models" / "region1.pt", weights_only=True)
-    assert "scan_head" not in shipped and "--aux-scan-weight 0.5" in meta["command"]
+    assert "scan_head" not in shipped and "--aux-scan-weight 0.5 --aux-scan-range 1.5" in meta["command"]
     capsys.readouterr()
     with pytest.raises(SystemExit):
         dagger.main(["--aux-scan-weight", "-1", "--run-dir", str(tmp_path / "bad")])

@@ -73,6 +73,7 @@ class DaggerConfig:
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
     aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
+    aux_scan_range: float = 3.0  # m: the scan's reach; farther reads as this far
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
     expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
@@ -120,7 +121,7 @@ def _worker_init(cfg_dict: dict, episodes_path: str | None) -> None:
     if cfg.aux_scan_weight > 0:
         from factorynav.tasks.lidar import GridLidar
 
-        _W["scan"] = GridLidar(_W["train_env"].unwrapped.occupancy, beams=SCAN_BEAMS, max_range=SCAN_RANGE_M)
+        _W["scan"] = GridLidar(_W["train_env"].unwrapped.occupancy, beams=SCAN_BEAMS, max_range=cfg.aux_scan_range)
 
 
 def _load_student(weights: str, version: int) -> LocalRegionNet:
@@ -167,8 +168,8 @@ def _collect_episode(job: dict) -> dict:
     arrays = {k: np.stack(v) for k, v in steps.items()}
     arrays["depth"] = arrays["depth"].astype(np.float16)
     arrays["pose"] = np.array(poses, dtype=np.float32)  # not observed: kept so a path can be relabelled
-    if "scan" in _W:  # not observed either: the auxiliary loss's target, in [0, 1] of SCAN_RANGE_M
-        arrays["scan"] = (_W["scan"].scan(arrays["pose"]) / SCAN_RANGE_M).astype(np.float16)
+    if "scan" in _W:  # not observed either: the auxiliary loss's target, in [0, 1] of the scan's reach
+        arrays["scan"] = (_W["scan"].scan(arrays["pose"]) / _W["scan"].max_range).astype(np.float16)
     others = [t for t in _W["train_targets"] if math.dist(t, target) > base.task.arrival_radius]
     picks = rng.permutation(len(others))[:job.get("relabel", 0)]
     relabels = [r for r in (relabelled(arrays["pose"], arrays["prev_velocity"], others[i], expert, base) for i in picks)
@@ -337,7 +338,6 @@ def mirrored(episode: dict) -> dict:
 
 
 SCAN_BEAMS = 24  # every 15 degrees all round: the sides and the back, which the camera never sees
-SCAN_RANGE_M = 3.0  # what the next few seconds of driving can hit; farther reads as 3 m
 
 
 class ScanAuxiliary:
@@ -772,6 +772,8 @@ def main(argv=None) -> None:
         p.error(f"--ema-decay must be in [0, 1) (0: no averaging; 0.999 averages over about 1,000 fitting steps), got {cfg.ema_decay}")
     if not cfg.aux_scan_weight >= 0:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
+    if not cfg.aux_scan_range > 0:
+        p.error(f"--aux-scan-range must be > 0 (metres), got {cfg.aux_scan_range}")
     if not ship_only:
         train(cfg)
     if ship_after or ship_only:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from factorynav.baselines.dagger import fitting
 from factorynav.baselines.dagger import train as dagger
 from factorynav.baselines.dagger.expert import CostToGoExpert
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
@@ -122,10 +123,10 @@ def test_fit_windows_equal_one_unroll_of_each_episode():
     with torch.no_grad():
         ref = []
         for e in pool:
-            x = preprocess({k: e[k][:, None] for k in dagger.OBS_KEYS})
+            x = preprocess({k: e[k][:, None] for k in fitting.OBS_KEYS})
             feat, _ = net.unroll(x, torch.zeros(len(e["label"]), 1, dtype=torch.bool), net.initial_state(1))
             ref.append(torch.tanh(net.mean(feat[:, 0])))
-        got = torch.cat([p for p, *_ in dagger._windows(net, pool, window=8)])
+        got = torch.cat([p for p, *_ in fitting._windows(net, pool, window=8)])
     # windows are time-major across the batch; compare as sets of rows per episode
     order = [(j, t) for t0 in range(0, 40, 8) for j, e in enumerate(pool) for t in range(t0, min(t0 + 8, len(e["label"])))]
     by_episode = {j: [] for j in range(len(pool))}
@@ -143,9 +144,9 @@ def test_fit_reduces_disagreement():
     torch.manual_seed(0)
     net = LocalRegionNet().eval()
     cfg = dagger.DaggerConfig(epochs_per_round=20, batch_episodes=4, fit_samples_per_round=10**6, lr=5e-3)
-    before = dagger.disagreement(net, pool, cfg)
-    dagger.fit(net, torch.optim.Adam(net.parameters(), lr=cfg.lr), pool, cfg, rng)
-    after = dagger.disagreement(net, pool, cfg)
+    before = fitting.disagreement(net, pool, cfg)
+    fitting.fit(net, torch.optim.Adam(net.parameters(), lr=cfg.lr), pool, cfg, rng)
+    after = fitting.disagreement(net, pool, cfg)
     assert after < 0.5 * before, (before, after)
 
 
@@ -153,22 +154,22 @@ def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
     rng = np.random.default_rng(2)
     e = _fake_episode(rng, 9)
     e["target"][:, 1] -= 0.5  # bearings of both signs
-    m = dagger.mirrored(e)
+    m = fitting.mirrored(e)
     assert np.array_equal(m["rgb"][:, :, 0], e["rgb"][:, :, -1]) and np.array_equal(m["depth"][:, :, 3], e["depth"][:, :, -4])
     for k in ("target", "prev_velocity", "label"):  # distance and speed kept, bearing and turn negated
         assert np.array_equal(m[k][:, 0], e[k][:, 0]) and np.array_equal(m[k][:, 1], -e[k][:, 1])
     assert np.array_equal(m["prev_reward"], e["prev_reward"])  # eq. 2 sees the turn rate squared
-    twice = dagger.mirrored(m)
+    twice = fitting.mirrored(m)
     assert all(np.array_equal(twice[k], e[k]) for k in e)
     # fitting with the augmentation draws from the RNG; without it the draws (and so old runs) are unchanged
     net = LocalRegionNet().eval()
     cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
     r1, r2 = np.random.default_rng(0), np.random.default_rng(0)
-    dagger.fit(net, torch.optim.Adam(net.parameters()), [e, e], cfg, r1)
-    dagger._batches([e, e], cfg, r2)
+    fitting.fit(net, torch.optim.Adam(net.parameters()), [e, e], cfg, r1)
+    fitting._batches([e, e], cfg, r2)
     assert r1.random() == r2.random()
-    dagger.fit(net, torch.optim.Adam(net.parameters()), [e, e], dataclasses.replace(cfg, mirror=True), r1)
-    dagger._batches([e, e], cfg, r2)
+    fitting.fit(net, torch.optim.Adam(net.parameters()), [e, e], dataclasses.replace(cfg, mirror=True), r1)
+    fitting._batches([e, e], cfg, r2)
     assert r1.random() != r2.random()
 
 
@@ -176,8 +177,8 @@ def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
 def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_the_world(occupancy):
     from factorynav.tasks.lidar import GridLidar
 
-    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS)
-    n = dagger.SCAN_BEAMS
+    lidar = GridLidar(occupancy, beams=fitting.SCAN_BEAMS)
+    n = fitting.SCAN_BEAMS
     # the mirror maps beam i to the beam at the negated angle
     angle = lidar.angles.numpy()
     for i in range(n):
@@ -185,7 +186,7 @@ def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_t
     rng = np.random.default_rng(3)
     e = _fake_episode(rng, 5)
     e["scan"] = rng.random((5, n)).astype(np.float16)
-    m = dagger.mirrored(e)["scan"]
+    m = fitting.mirrored(e)["scan"]
     assert all(np.array_equal(m[:, i], e["scan"][:, (-i) % n]) for i in range(n))
     # a learnable scan (one fixed pattern round the robot) is learned, the imitation loss is still the
     # one returned, episodes without a scan fit too, and the loss reaches the shared CNN-LSTM
@@ -198,8 +199,8 @@ def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_t
     for weight in (1.0, 0.0):
         torch.manual_seed(0)
         net = LocalRegionNet().eval()
-        scan = dagger.ScanAuxiliary(cfg.net.lstm_hidden, weight, cfg.lr)
-        loss = dagger.fit(net, torch.optim.Adam(net.parameters(), lr=cfg.lr), pool, cfg, np.random.default_rng(4),
+        scan = fitting.ScanAuxiliary(cfg.net.lstm_hidden, weight, cfg.lr)
+        loss = fitting.fit(net, torch.optim.Adam(net.parameters(), lr=cfg.lr), pool, cfg, np.random.default_rng(4),
                           scan=scan)
         assert math.isfinite(loss) and len(scan.losses) > 10
         nets.append(net)
@@ -236,7 +237,7 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
     torch.manual_seed(cfg.seed)
     fresh = LocalRegionNet(cfg.net).eval()
     agent = LSTMDaggerAgent(checkpoint=str(tmp_path / "run" / "last.pt"))
-    assert dagger.disagreement(agent.net, pool, cfg) < dagger.disagreement(fresh, pool, cfg)
+    assert fitting.disagreement(agent.net, pool, cfg) < fitting.disagreement(fresh, pool, cfg)
     # a finished run resumes to nothing, with its log intact
     capsys.readouterr()
     again = dagger.train(cfg)
@@ -311,12 +312,12 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
 def test_weight_average_warms_up_then_keeps_its_decay():
     torch.manual_seed(0)
     a, b = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
-    avg = dagger.WeightAverage(a, decay=0.999)
+    avg = fitting.WeightAverage(a, decay=0.999)
     start = [p.clone() for p in avg.net.parameters()]
     avg.update(b)  # first update: decay min(0.999, 1/10) = 0.1
     for s, q, p in zip(start, avg.net.parameters(), b.parameters()):
         torch.testing.assert_close(q, 0.1 * s + 0.9 * p)
-    late = dagger.WeightAverage(a, decay=0.999, updates=10**6)  # long warmed up: the decay itself
+    late = fitting.WeightAverage(a, decay=0.999, updates=10**6)  # long warmed up: the decay itself
     late.update(b)
     for s, q, p in zip(start, late.net.parameters(), b.parameters()):
         torch.testing.assert_close(q, 0.999 * s + 0.001 * p)
@@ -368,11 +369,11 @@ def test_scan_auxiliary_run_records_the_scan_resumes_exactly_and_never_ships_its
     assert all(torch.equal(a["scan_head"]["head"][k], b["scan_head"]["head"][k]) for k in a["scan_head"]["head"])
     # the recorded scan is the grid's, at the pose where each observation was taken
     data = dagger._load_round(tmp_path / "whole" / "data" / "round_01")
-    lidar = GridLidar(occupancy, beams=dagger.SCAN_BEAMS, max_range=1.5)
+    lidar = GridLidar(occupancy, beams=fitting.SCAN_BEAMS, max_range=1.5)
     for e in data:
         want = lidar.scan(np.asarray(e["pose"])) / 1.5
         np.testing.assert_allclose(np.asarray(e["scan"], np.float32), want, atol=2e-3)
-        assert e["scan"].shape == (len(e["label"]), dagger.SCAN_BEAMS)
+        assert e["scan"].shape == (len(e["label"]), fitting.SCAN_BEAMS)
     rows = [json.loads(x) for x in (tmp_path / "whole" / "log.jsonl").read_text().splitlines()]
     assert all(r["scan_loss"] > 0 for r in rows)
     meta = dagger.ship(tmp_path / "whole", tmp_path / "models")
@@ -473,11 +474,11 @@ def test_a_path_relabelled_with_its_own_target_is_the_recorded_episode_and_copie
         assert (np.hypot(*(a["pose"][:cut["length"], :2] - a["pose"][20, :2]).T) >= base.task.arrival_radius).all()
     dagger._save_round(tmp_path / "round_00", [episode])
     pool = dagger._load_round(tmp_path / "round_00")
-    assert len(pool) == 3 and all(k in pool[1] for k in (*dagger.OBS_KEYS, "label"))
+    assert len(pool) == 3 and all(k in pool[1] for k in (*fitting.OBS_KEYS, "label"))
     n = episode["relabels"][0]["length"]
     assert np.shares_memory(pool[1]["rgb"], pool[0]["rgb"]) and len(pool[1]["rgb"]) == n  # views, not copies
     np.testing.assert_array_equal(pool[1]["label"], episode["relabels"][0]["label"])
-    assert dagger.disagreement(LocalRegionNet(cfg.net).eval(), pool, cfg) > 0  # the fit reads copies like any episode
+    assert fitting.disagreement(LocalRegionNet(cfg.net).eval(), pool, cfg) > 0  # the fit reads copies like any episode
 
 
 def test_action_noise_drives_off_the_expert_path_and_keeps_the_expert_labels(capsys):

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from factorynav.baselines.dagger import train as dagger
+from factorynav.baselines.dagger.fitting import fit
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet
 
 
@@ -94,7 +95,7 @@ def refit(rc: RefitConfig) -> dict:
             open(run_dir / "log.jsonl", "a") as log:
         while state["chunk"] < rc.chunks:
             t0 = time.perf_counter()
-            loss = dagger.fit(net, opt, pool, cfg, rng)
+            loss = fit(net, opt, pool, cfg, rng)
             t_fit = time.perf_counter() - t0
             torch.save(net.state_dict(), weights)
             val, val_spl = dagger._validation_check(workers, weights, state["chunk"] + 1, cfg, n_val)

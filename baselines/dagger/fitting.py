@@ -1,0 +1,174 @@
+"""Behaviour cloning of the DAgger student on the pooled, expert-labelled episodes: batches of whole
+episodes in truncated-backprop windows, the mirror augmentation, a weight average and an auxiliary
+scan head. `train.py` (the loop) and `refit.py` (a fresh fit on a finished pool) call `fit`; nothing
+here collects, validates or saves.
+
+`cfg` below is a `train.DaggerConfig` (or anything with its fitting fields: `epochs_per_round`,
+`fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `max_grad_norm`).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
+from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
+
+OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
+HALF_RANGE = (ACTION_HIGH - ACTION_LOW) / 2  # float32: one normalised action unit, in physical units
+_SPAN = torch.as_tensor(HALF_RANGE)
+_LOW = torch.as_tensor(ACTION_LOW)
+
+
+def normalised(action: torch.Tensor) -> torch.Tensor:
+    """Physical (linear, angular) -> [-1, 1]^2, the units the network's tanh head produces."""
+    return (action - _LOW) / _SPAN - 1
+
+
+def _batches(pool: list[dict], cfg, rng: np.random.Generator) -> list[list[int]]:
+    """Episode batches for one round's fitting: up to `fit_samples_per_round` steps drawn from the
+    whole pool in `epochs_per_round` shuffled passes, grouped by length so that little is padding."""
+    order = np.concatenate([rng.permutation(len(pool)) for _ in range(cfg.epochs_per_round)])
+    lengths = np.array([len(pool[i]["label"]) for i in order])
+    keep = int(np.searchsorted(np.cumsum(lengths), cfg.fit_samples_per_round)) + 1
+    order = order[:keep]
+    # sort within blocks of 8 batches: similar lengths together, the order across blocks still random
+    block = 8 * cfg.batch_episodes
+    batches = []
+    for b0 in range(0, len(order), block):
+        part = sorted(order[b0:b0 + block], key=lambda i: len(pool[i]["label"]))
+        batches += [part[i:i + cfg.batch_episodes] for i in range(0, len(part), cfg.batch_episodes)]
+    return [batches[i] for i in rng.permutation(len(batches))]
+
+
+def _windows(net: LocalRegionNet, batch: list[dict], window: int):
+    """Yield (squashed mean actions, normalised labels, LSTM outputs, (t, j) rows) of every real step,
+    `window` steps at a time, whole episodes from a zero LSTM state; the state is carried (detached)
+    across windows."""
+    length = max(len(e["label"]) for e in batch)
+    valid = torch.zeros(length, len(batch), dtype=torch.bool)
+    for j, e in enumerate(batch):
+        valid[:len(e["label"]), j] = True
+    state = net.initial_state(len(batch))
+    for t0 in range(0, length, window):
+        t1 = min(length, t0 + window)
+        # only real steps go through the CNNs; padding is zeros in front of the LSTM
+        rows = [(t, j) for j, e in enumerate(batch) for t in range(t0, min(t1, len(e["label"])))]
+        x = preprocess({k: np.stack([batch[j][k][t] for t, j in rows]) for k in OBS_KEYS})
+        j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `rows`
+        emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
+        emb[t_idx, j_idx] = net.embed(x)
+        feat, state = net.lstm(emb, state)
+        feat = feat[t_idx, j_idx]
+        yield (torch.tanh(net.mean(feat)),
+               normalised(torch.as_tensor(np.stack([batch[j]["label"][t] for t, j in rows]))), feat, rows)
+        state = (state[0].detach(), state[1].detach())
+
+
+def mirrored(episode: dict) -> dict:
+    """The episode in the factory's left-right mirror image: the camera sits on the robot's axis, so
+    flipping RGB and depth across the image width and negating the target's bearing, the previous
+    turn command and the turn label gives a consistent episode of a mirrored world (R(t-1) is
+    unchanged: eq. 2 depends on the turn rate only through its square)."""
+    flip = np.float32([1.0, -1.0])
+    out = dict(episode, rgb=episode["rgb"][:, :, ::-1], depth=episode["depth"][:, :, ::-1],
+               target=episode["target"] * flip, prev_velocity=episode["prev_velocity"] * flip,
+               label=episode["label"] * flip)
+    if "scan" in episode:  # beam i looks at angle 2*pi*i/N counter-clockwise; its mirror image is beam -i
+        out["scan"] = np.roll(episode["scan"][:, ::-1], 1, axis=1)
+    return out
+
+
+SCAN_BEAMS = 24  # every 15 degrees all round: the sides and the back, which the camera never sees
+
+
+class ScanAuxiliary:
+    """A training-only head (its own optimizer) that predicts, from the LSTM's output, the range scan
+    all round the robot, cast on the occupancy grid at the recorded pose. The student's held-out
+    collisions are with corners beside it, out of the camera's view: this loss makes the shared
+    CNN-LSTM keep what it saw of them (an auxiliary task, as depth prediction in Mirowski et al.
+    2017). The head never acts and never ships; `model` stays the Fig. 1 network."""
+
+    def __init__(self, hidden: int, weight: float, lr: float):
+        self.head = torch.nn.Linear(hidden, SCAN_BEAMS)
+        self.opt = torch.optim.Adam(self.head.parameters(), lr=lr)
+        self.weight = weight
+        self.losses: list[float] = []
+
+    def loss(self, feat: torch.Tensor, rows: list, batch: list[dict]) -> torch.Tensor | None:
+        """Mean squared error over beams, on the rows whose episode has a scan (None: none has)."""
+        have = [i for i, (_, j) in enumerate(rows) if "scan" in batch[j]]
+        if not have:
+            return None
+        target = torch.as_tensor(np.stack([batch[rows[i][1]]["scan"][rows[i][0]] for i in have]), dtype=torch.float32)
+        loss = ((torch.sigmoid(self.head(feat[have])) - target) ** 2).mean()
+        self.losses.append(loss.item())
+        return loss
+
+    def state_dict(self) -> dict:
+        return dict(head=self.head.state_dict(), optimizer=self.opt.state_dict())
+
+    def load_state_dict(self, d: dict) -> None:
+        self.head.load_state_dict(d["head"])
+        self.opt.load_state_dict(d["optimizer"])
+
+
+class WeightAverage:
+    """A Polyak (exponential moving) average of a network's weights, updated after every fitting
+    step: at a constant learning rate the last steps' noise moves a student's validation success by
+    several points from one round to the next, and the average less so. The decay warms up as
+    min(decay, (1 + n) / (10 + n)) after n updates, so a new run's average does not sit on the
+    random initial weights for thousands of steps."""
+
+    def __init__(self, net: torch.nn.Module, decay: float, updates: int = 0):
+        self.net, self.decay, self.updates = copy.deepcopy(net).eval(), decay, updates
+
+    def update(self, net: torch.nn.Module) -> None:
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        with torch.no_grad():
+            for a, p in zip(self.net.parameters(), net.parameters()):
+                a.mul_(d).add_(p, alpha=1 - d)
+        self.updates += 1
+
+
+def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generator,
+        average: WeightAverage | None = None, scan: ScanAuxiliary | None = None) -> float:
+    """Behaviour cloning on the pool; returns the mean per-window imitation loss. `average` follows
+    the weights after every step; `scan` adds its weighted loss (and keeps its own mean)."""
+    net.train()
+    losses: list[float] = []
+    if scan is not None:
+        scan.losses = []
+    for idx in _batches(pool, cfg, rng):
+        batch = [mirrored(pool[i]) if cfg.mirror and rng.random() < 0.5 else pool[i] for i in idx]
+        for pred, labels, feat, rows in _windows(net, batch, cfg.window):
+            loss = ((pred - labels) ** 2).sum(-1).mean()
+            extra = scan.loss(feat, rows, batch) if scan is not None else None
+            opt.zero_grad()
+            if extra is not None:
+                scan.opt.zero_grad()
+            (loss if extra is None else loss + scan.weight * extra).backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+            opt.step()
+            if extra is not None:
+                scan.opt.step()
+            if average is not None:
+                average.update(net)
+            losses.append(loss.item())
+    net.eval()
+    return float(np.mean(losses)) if losses else float("nan")
+
+
+def disagreement(net: LocalRegionNet, episodes: list[dict], cfg) -> float:
+    """Mean squared student-expert difference (normalised units) over every step of `episodes`:
+    measured on a round's new data before fitting, it is DAgger's progress signal."""
+    total, n = 0.0, 0
+    with torch.no_grad():
+        for b0 in range(0, len(episodes), cfg.batch_episodes):
+            for pred, labels, _, _ in _windows(net, episodes[b0:b0 + cfg.batch_episodes], cfg.window):
+                total += float(((pred - labels) ** 2).sum(-1).sum())
+                n += len(labels)
+    return total / max(n, 1)

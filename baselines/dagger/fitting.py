@@ -44,10 +44,16 @@ def _batches(pool: list[dict], cfg, rng: np.random.Generator) -> list[list[int]]
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
+def gather(batch: list[dict], spans: list[tuple[int, int, int]], key: str) -> np.ndarray:
+    """`key`'s rows of every span (episode j, steps a..b-1), episode after episode: one slice per
+    episode, not one read per step (a pool is memory-mapped: per-step reads cost 13x as much)."""
+    return np.concatenate([np.asarray(batch[j][key][a:b]) for j, a, b in spans])
+
+
 def _windows(net: LocalRegionNet, batch: list[dict], window: int):
-    """Yield (squashed mean actions, normalised labels, LSTM outputs, (t, j) rows) of every real step,
+    """Yield (squashed mean actions, normalised labels, LSTM outputs, spans) of every real step,
     `window` steps at a time, whole episodes from a zero LSTM state; the state is carried (detached)
-    across windows."""
+    across windows. `spans` lists the window's (episode j, first step, end step) in row order."""
     length = max(len(e["label"]) for e in batch)
     valid = torch.zeros(length, len(batch), dtype=torch.bool)
     for j, e in enumerate(batch):
@@ -56,15 +62,14 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int):
     for t0 in range(0, length, window):
         t1 = min(length, t0 + window)
         # only real steps go through the CNNs; padding is zeros in front of the LSTM
-        rows = [(t, j) for j, e in enumerate(batch) for t in range(t0, min(t1, len(e["label"])))]
-        x = preprocess({k: np.stack([batch[j][k][t] for t, j in rows]) for k in OBS_KEYS})
-        j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `rows`
+        spans = [(j, t0, min(t1, len(e["label"]))) for j, e in enumerate(batch) if len(e["label"]) > t0]
+        x = preprocess({k: gather(batch, spans, k) for k in OBS_KEYS})
+        j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `spans`
         emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
         emb[t_idx, j_idx] = net.embed(x)
         feat, state = net.lstm(emb, state)
         feat = feat[t_idx, j_idx]
-        yield (torch.tanh(net.mean(feat)),
-               normalised(torch.as_tensor(np.stack([batch[j]["label"][t] for t, j in rows]))), feat, rows)
+        yield torch.tanh(net.mean(feat)), normalised(torch.as_tensor(gather(batch, spans, "label"))), feat, spans
         state = (state[0].detach(), state[1].detach())
 
 
@@ -88,7 +93,7 @@ SCAN_BEAMS = 24  # every 15 degrees all round: the sides and the back, which the
 class ScanAuxiliary:
     """A training-only head (its own optimizer) that predicts, from the LSTM's output, the range scan
     all round the robot, cast on the occupancy grid at the recorded pose. The student's held-out
-    collisions are with corners beside it, out of the camera's view: this loss makes the shared
+    collisions are with corners beside it, out of the camera's view: this loss is meant to make the shared
     CNN-LSTM keep what it saw of them (an auxiliary task, as depth prediction in Mirowski et al.
     2017). The head never acts and never ships; `model` stays the Fig. 1 network."""
 
@@ -98,13 +103,15 @@ class ScanAuxiliary:
         self.weight = weight
         self.losses: list[float] = []
 
-    def loss(self, feat: torch.Tensor, rows: list, batch: list[dict]) -> torch.Tensor | None:
+    def loss(self, feat: torch.Tensor, spans: list, batch: list[dict]) -> torch.Tensor | None:
         """Mean squared error over beams, on the rows whose episode has a scan (None: none has)."""
-        have = [i for i, (_, j) in enumerate(rows) if "scan" in batch[j]]
+        starts = np.cumsum([0] + [b - a for _, a, b in spans])
+        have = [(span, start) for span, start in zip(spans, starts) if "scan" in batch[span[0]]]
         if not have:
             return None
-        target = torch.as_tensor(np.stack([batch[rows[i][1]]["scan"][rows[i][0]] for i in have]), dtype=torch.float32)
-        loss = ((torch.sigmoid(self.head(feat[have])) - target) ** 2).mean()
+        rows = torch.as_tensor(np.concatenate([np.arange(start, start + b - a) for (_, a, b), start in have]))
+        target = torch.as_tensor(gather(batch, [span for span, _ in have], "scan"), dtype=torch.float32)
+        loss = ((torch.sigmoid(self.head(feat[rows])) - target) ** 2).mean()
         self.losses.append(loss.item())
         return loss
 
@@ -144,9 +151,9 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
         scan.losses = []
     for idx in _batches(pool, cfg, rng):
         batch = [mirrored(pool[i]) if cfg.mirror and rng.random() < 0.5 else pool[i] for i in idx]
-        for pred, labels, feat, rows in _windows(net, batch, cfg.window):
+        for pred, labels, feat, spans in _windows(net, batch, cfg.window):
             loss = ((pred - labels) ** 2).sum(-1).mean()
-            extra = scan.loss(feat, rows, batch) if scan is not None else None
+            extra = scan.loss(feat, spans, batch) if scan is not None else None
             opt.zero_grad()
             if extra is not None:
                 scan.opt.zero_grad()

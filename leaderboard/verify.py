@@ -114,8 +114,9 @@ def rebuild_agent(header: dict):
 
 
 def verify_file(path: str | Path, episodes: int | None = DEFAULT_EPISODES, seed: int = 0,
-                time_limit_s: float | None = 600.0, on_episode=None) -> VerifyReport:
-    """Re-run a seeded sample of the file's episodes (`episodes=None`: all) and compare the records.
+                time_limit_s: float | None = 600.0, on_episode=None, indices: list[int] | None = None) -> VerifyReport:
+    """Re-run a seeded sample of the file's episodes (`episodes=None`: all; `indices`: exactly
+    these) and compare the records.
 
     `on_episode(check)` is called after each episode (for progress output)."""
     import torch
@@ -128,7 +129,10 @@ def verify_file(path: str | Path, episodes: int | None = DEFAULT_EPISODES, seed:
     by_index = {r["episode_index"]: r for r in run.records}
     if not by_index:
         raise VerifyError(f"{path}: no episode records to verify")
-    chosen = sample_indices(list(by_index), episodes, seed)
+    missing = sorted(set(indices or ()) - set(by_index))
+    if missing:
+        raise VerifyError(f"{path}: no records for episode indices {missing}")
+    chosen = list(indices) if indices is not None else sample_indices(list(by_index), episodes, seed)
     agent = rebuild_agent(h)
     torch.set_num_threads(1)
     env = make_env(h["task"], split=h["split"])

@@ -198,7 +198,11 @@ def test_verify_reruns_the_agent_and_catches_a_tampered_record(tmp_path, capsys)
 
 
 def test_shipped_results_verify_on_a_sample():
-    """One re-run episode of one shipped results file per agent (region 1 held-out where it has one)."""
+    """One re-run episode of one shipped results file per agent (region 1 held-out where it has one):
+    the file's shortest episode. Re-runs are exact on one machine, but float kernels differ between
+    CPU models, and a long episode can drift: a 685-step full-map episode of `distributed_lstm_dagger`
+    made on an earlier machine re-runs in 689 steps on an AMD EPYC one, from the same weights."""
+    from factorynav.benchmark.results import validate_file
     from factorynav.leaderboard.verify import verify_file
 
     root = shipped.RESULTS
@@ -210,7 +214,8 @@ def test_shipped_results_verify_on_a_sample():
             picked.append((preferred or files)[0])
     assert picked, f"no shipped results under {root}: the shipped leaderboard has nothing to stand on"
     for f in picked:
-        report = verify_file(f, episodes=1, seed=0)
+        shortest = min(validate_file(f).records, key=lambda r: r["steps"])["episode_index"]
+        report = verify_file(f, indices=[shortest])
         assert report.ok, (f, [c.diffs for c in report.checks])
 
 

@@ -307,17 +307,24 @@ def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
     return str(path)
 
 
-def resume(last: Path, task: str, net, opt, rng: np.random.Generator, lr: float) -> dict | None:
-    """`last.pt` loaded into the network, optimizer and RNGs (None for a new run); the stretch
-    trains at its own learning rate `lr` (a later stretch may lower it). Shared with refit.py."""
+def resume(last: Path, task: str, net, opt, rng: np.random.Generator, lr: float,
+           scan: ScanAuxiliary | None = None) -> dict | None:
+    """`last.pt` loaded into the network, optimizer, RNGs and the scan head if the run has one (None
+    for a new run; a stretch that turns the head on starts a new one); the stretch trains at its own
+    learning rate `lr` (a later stretch may lower it). Shared with refit.py."""
     from factorynav.baselines.lstm_ppo.train import resume_checkpoint
 
     ck = resume_checkpoint(last, task, net, opt)
-    if ck is not None:
-        for group in opt.param_groups:
-            group["lr"] = lr
-        rng.bit_generator.state = ck["rng"]
-        torch.set_rng_state(ck["torch_rng"])
+    if ck is None:
+        return None
+    optimizers = [opt]
+    if scan is not None and "scan_head" in ck:
+        scan.load_state_dict(ck["scan_head"])
+        optimizers.append(scan.opt)
+    for group in (g for o in optimizers for g in o.param_groups):
+        group["lr"] = lr
+    rng.bit_generator.state = ck["rng"]
+    torch.set_rng_state(ck["torch_rng"])
     return ck
 
 
@@ -336,7 +343,8 @@ def train(cfg: DaggerConfig) -> dict:
     state = dict(round=0, env_steps=0, expert_steps=0, student_steps=0, best_validation=-1.0, best_validation_spl=-1.0,
                  rounds_since_best=0, wall_s=0.0, done=False)
     last = run_dir / "last.pt"
-    ck = resume(last, cfg.task, net, opt, rng, cfg.lr)
+    scan = ScanAuxiliary(cfg.net.lstm_hidden, cfg.aux_scan_weight, cfg.lr) if cfg.aux_scan_weight > 0 else None
+    ck = resume(last, cfg.task, net, opt, rng, cfg.lr, scan)
     # the average starts from the student that acted last; a run that had one fits on from its own weights
     average = None
     if cfg.ema_decay > 0:
@@ -344,13 +352,6 @@ def train(cfg: DaggerConfig) -> dict:
         if ck is not None and "fit_model" in ck:
             net.load_state_dict(ck["fit_model"])
     acting = net if average is None else average.net
-    scan = None
-    if cfg.aux_scan_weight > 0:  # a stretch that turns it on starts a new head
-        scan = ScanAuxiliary(cfg.net.lstm_hidden, cfg.aux_scan_weight, cfg.lr)
-        if ck is not None and "scan_head" in ck:
-            scan.load_state_dict(ck["scan_head"])
-            for group in scan.opt.param_groups:
-                group["lr"] = cfg.lr
     if ck is not None:
         state.update(ck["state"])
         print(f"resumed from {last}: round {state['round']}, {state['env_steps']} env steps", flush=True)

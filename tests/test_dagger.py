@@ -174,6 +174,42 @@ def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
 
 
 
+def test_camera_jitter_shifts_and_tints_each_episode_consistently_and_leaves_depth_values_alone():
+    rng = np.random.default_rng(4)
+    a, b = _fake_episode(rng, 6), _fake_episode(rng, 4)
+    spans = [(0, 1, 5), (1, 0, 4)]  # a window: steps 1-4 of episode 0, then steps 0-3 of episode 1
+    rgb, depth = (fitting.gather([a, b], spans, k) for k in ("rgb", "depth"))
+    same = [(0, 0, np.ones(3, np.float32))] * 2
+    r, d = fitting.jittered_frames(rgb, depth, spans, same)
+    assert np.array_equal(r, rgb) and np.array_equal(d, depth)
+    # episode 0 moves down one depth pixel (two RGB pixels), edges repeated; episode 1 left, and tinted
+    jitter = [(1, 0, np.ones(3, np.float32)), (0, -1, np.float32([0.5, 1.0, 2.0]))]
+    r, d = fitting.jittered_frames(rgb, depth, spans, jitter)
+    assert np.array_equal(d[:4, 1:], depth[:4, :-1]) and np.array_equal(d[:4, 0], depth[:4, 0])
+    assert np.array_equal(r[:4, 2:], rgb[:4, :-2]) and np.array_equal(r[:4, 1], rgb[:4, 0])
+    assert np.array_equal(d[4:, :, :-1], depth[4:, :, 1:])
+    shifted = rgb[4:, :, 2:].astype(np.float32) * np.float32([0.5, 1.0, 2.0])
+    assert np.array_equal(r[4:, :, :-2], np.clip(shifted, 0, 255).astype(np.uint8))
+    assert set(np.unique(d)) <= set(np.unique(depth))  # distances are moved, never rescaled
+    assert r.dtype == rgb.dtype and np.array_equal(rgb, fitting.gather([a, b], spans, "rgb"))  # inputs untouched
+    # draws: one per episode, shifts of at most one depth pixel, gains inside the stated band
+    draws = fitting.camera_jitter(500, 0.2, np.random.default_rng(0))
+    assert {dy for dy, _, _ in draws} == {-1, 0, 1} == {dx for _, dx, _ in draws}
+    gains = np.stack([g for _, _, g in draws])
+    assert gains.min() >= 0.8 * 0.9 and gains.max() <= 1.2 * 1.1 and gains.std() > 0.05
+    # a fit with it draws from the RNG and sees other inputs (another loss); without it, nothing changes
+    cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
+    losses = []
+    for jitter_strength in (0.0, 0.0, 0.3):
+        torch.manual_seed(0)
+        net = LocalRegionNet().eval()
+        losses.append(fitting.fit(net, torch.optim.Adam(net.parameters()), [a, b],
+                                  dataclasses.replace(cfg, camera_jitter=jitter_strength), np.random.default_rng(1)))
+    assert losses[0] == losses[1] != losses[2] and math.isfinite(losses[2])
+    with pytest.raises(SystemExit):
+        dagger.main(["--camera-jitter", "1.5", "--run-dir", "/nonexistent"])
+
+
 def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_the_world(occupancy):
     from factorynav.tasks.lidar import GridLidar
 

@@ -1,10 +1,10 @@
 """Behaviour cloning of the DAgger student on the pooled, expert-labelled episodes: batches of whole
-episodes in truncated-backprop windows, the mirror augmentation, a weight average and an auxiliary
-scan head. `train.py` (the loop) and `refit.py` (a fresh fit on a finished pool) call `fit`; nothing
+episodes in truncated-backprop windows, the mirror and camera-jitter augmentations, a weight average
+and an auxiliary scan head. `train.py` (the loop) and `refit.py` (a fresh fit on a finished pool) call `fit`; nothing
 here collects, validates or saves.
 
 `cfg` below is a `train.DaggerConfig` (or anything with its fitting fields: `epochs_per_round`,
-`fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `max_grad_norm`).
+`fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `camera_jitter`, `max_grad_norm`).
 """
 
 from __future__ import annotations
@@ -50,10 +50,45 @@ def gather(batch: list[dict], spans: list[tuple[int, int, int]], key: str) -> np
     return np.concatenate([np.asarray(batch[j][key][a:b]) for j, a, b in spans])
 
 
-def _windows(net: LocalRegionNet, batch: list[dict], window: int):
+def _shifted(frames: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """(n, H, W, C) frames moved down by dy and right by dx pixels, the edge rows and columns repeated."""
+    p = max(abs(dy), abs(dx))
+    h, w = frames.shape[1:3]
+    padded = np.pad(frames, ((0, 0), (p, p), (p, p), (0, 0)), mode="edge")
+    return padded[:, p - dy:p - dy + h, p - dx:p - dx + w]
+
+
+def camera_jitter(n_episodes: int, strength: float, rng: np.random.Generator) -> list[tuple]:
+    """One draw per episode of a batch: a shift of -1, 0 or 1 depth pixels in each direction and an RGB
+    gain (brightness within 1 +- strength, times a per-channel tint within 1 +- strength/2)."""
+    return [(int(rng.integers(-1, 2)), int(rng.integers(-1, 2)),
+             np.float32(rng.uniform(1 - strength, 1 + strength) * rng.uniform(1 - strength / 2, 1 + strength / 2, 3)))
+            for _ in range(n_episodes)]
+
+
+def jittered_frames(rgb: np.ndarray, depth: np.ndarray, spans: list, jitter: list[tuple]) -> tuple:
+    """A window's gathered frames as a slightly different camera would have seen them: the 40 training
+    targets are few enough to be told apart by their pictures, and a student that is fitted on one fixed
+    camera generalises less to new targets (the held-out gap). Each episode keeps its draw for all of
+    its windows, so its memory sees one consistent camera. RGB moves by twice the depth shift (it has
+    twice the resolution); depth values are never scaled, since they are the distances to avoid."""
+    rgb, depth, row = rgb.copy(), depth.copy(), 0
+    for j, a, b in spans:
+        dy, dx, gain = jitter[j]
+        rows = slice(row, row + b - a)
+        if dy or dx:
+            depth[rows] = _shifted(depth[rows], dy, dx)
+            rgb[rows] = _shifted(rgb[rows], 2 * dy, 2 * dx)
+        rgb[rows] = np.clip(rgb[rows] * gain, 0, 255)
+        row += b - a
+    return rgb, depth
+
+
+def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[tuple] | None = None):
     """Yield (squashed mean actions, normalised labels, LSTM outputs, spans) of every real step,
     `window` steps at a time, whole episodes from a zero LSTM state; the state is carried (detached)
-    across windows. `spans` lists the window's (episode j, first step, end step) in row order."""
+    across windows. `spans` lists the window's (episode j, first step, end step) in row order.
+    `jitter` (`camera_jitter`, one per episode) changes the frames the CNNs see."""
     length = max(len(e["label"]) for e in batch)
     valid = torch.zeros(length, len(batch), dtype=torch.bool)
     for j, e in enumerate(batch):
@@ -63,7 +98,10 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int):
         t1 = min(length, t0 + window)
         # only real steps go through the CNNs; padding is zeros in front of the LSTM
         spans = [(j, t0, min(t1, len(e["label"]))) for j, e in enumerate(batch) if len(e["label"]) > t0]
-        x = preprocess({k: gather(batch, spans, k) for k in OBS_KEYS})
+        obs = {k: gather(batch, spans, k) for k in OBS_KEYS}
+        if jitter is not None:
+            obs["rgb"], obs["depth"] = jittered_frames(obs["rgb"], obs["depth"], spans, jitter)
+        x = preprocess(obs)
         j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `spans`
         emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
         emb[t_idx, j_idx] = net.embed(x)
@@ -151,7 +189,8 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
         scan.losses = []
     for idx in _batches(pool, cfg, rng):
         batch = [mirrored(pool[i]) if cfg.mirror and rng.random() < 0.5 else pool[i] for i in idx]
-        for pred, labels, feat, spans in _windows(net, batch, cfg.window):
+        jitter = camera_jitter(len(batch), cfg.camera_jitter, rng) if cfg.camera_jitter > 0 else None
+        for pred, labels, feat, spans in _windows(net, batch, cfg.window, jitter):
             loss = ((pred - labels) ** 2).sum(-1).mean()
             extra = scan.loss(feat, spans, batch) if scan is not None else None
             opt.zero_grad()

@@ -18,6 +18,7 @@ which labels every state the student visits. Each round:
    zero LSTM state in `window`-step truncated-backprop windows, MSE between the student's squashed
    mean action and the label in normalised action units; with `ema_decay`, a Polyak average of the
    weights over fitting steps is the student that drives the next round, is validated and ships;
+   with `camera_jitter`, each episode is fitted as a slightly shifted, re-tinted camera saw it;
    with `aux_scan_weight`, a training-only head also predicts from the LSTM's output a short-range
    scan all round the robot (`ScanAuxiliary`), so the memory must keep what the camera no longer sees;
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
@@ -68,6 +69,7 @@ class DaggerConfig:
     epochs_per_round: int = 3  # passes over the pool per round, up to fit_samples_per_round steps
     fit_samples_per_round: int = 300_000
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
+    camera_jitter: float = 0.0  # > 0: fit each episode as seen by a jittered camera (shift, RGB gain; `jittered_frames`)
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
@@ -615,6 +617,8 @@ def main(argv=None) -> None:
         p.error(f"--action-noise must be >= 0 (a standard deviation in normalised action units), got {cfg.action_noise}")
     if not 0 <= cfg.ema_decay < 1:
         p.error(f"--ema-decay must be in [0, 1) (0: no averaging; 0.999 averages over about 1,000 fitting steps), got {cfg.ema_decay}")
+    if not 0 <= cfg.camera_jitter < 1:
+        p.error(f"--camera-jitter must be in [0, 1) (0: off; 0.2 scales RGB by 0.8-1.2 and shifts by up to one depth pixel), got {cfg.camera_jitter}")
     if not cfg.aux_scan_weight >= 0:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not cfg.aux_scan_range > 0:

@@ -339,6 +339,10 @@ def cmd_verify(args) -> None:
         n, bad = len(report.checks), len(report.mismatches)
         if bad:
             print(f"{bad} of {n} re-run episodes differ from {path}: not verified", file=sys.stderr, flush=True)
+            if report.platform_differences:
+                print("  the file was made on another platform (" + "; ".join(report.platform_differences)
+                      + "): exact re-runs are expected on the same one, and long episodes can drift apart "
+                      "on another CPU model", file=sys.stderr, flush=True)
             failed.append(path)
             continue
         print(f"verified: {n} of {report.episodes_in_file} episodes re-run by {report.agent} on "

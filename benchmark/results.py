@@ -4,7 +4,8 @@ A results file is JSON Lines. Line 1 is the header:
 
     {"format": "factorynav-results", "version": 1, "type": "header",
      "agent": {"name", "spec", "version", "privileged", "localized", "checkpoint_hash", "kwargs"},
-     "task", "split", "seed", "episodes_hash", "date", "code_revision", "factorynav_version"}
+     "task", "split", "seed", "episodes_hash", "date", "code_revision", "factorynav_version",
+     "platform": {"cpu", "cpu_capability", "renderer", "torch", "sapien"}}   # platform: optional (newer files)
 
 every further line one episode:
 
@@ -78,6 +79,39 @@ def code_revision() -> str:
     return "unknown"
 
 
+def platform_info() -> dict:
+    """What an exact re-run depends on besides the code, the weights and the episodes. On another CPU
+    model, lavapipe (which compiles its shaders for the host's vector units) and torch's kernels can
+    round differently, and a long episode then ends a few steps apart: the shipped region 1
+    `lstm_dagger` file, re-run on an AVX2 AMD EPYC, repeats 2 of its first 12 episodes' step counts
+    exactly. Recorded so that a mismatch can say whether the machine differs."""
+    import platform
+
+    import sapien
+    import torch
+
+    cpu = platform.processor() or "unknown"
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    try:
+        renderer = sapien.render.get_device_summary().splitlines()[0].removeprefix("GPU: ").strip()
+    except Exception as e:  # no Vulkan device: the evaluation itself will say so; the header stays writable
+        renderer = f"unknown ({type(e).__name__})"
+    return {"cpu": cpu, "cpu_capability": str(torch.backends.cpu.get_cpu_capability()), "renderer": renderer,
+            "torch": torch.__version__, "sapien": sapien.__version__}
+
+
+def platform_differences(recorded: dict | None, here: dict) -> list[str]:
+    """`field: recorded -> here` for each platform field that differs (none known for an older file)."""
+    if not recorded:
+        return []
+    return [f"{k}: {recorded.get(k)!r} -> {here.get(k)!r}" for k in sorted(set(recorded) | set(here))
+            if recorded.get(k) != here.get(k)]
+
+
 def make_header(*, agent_name, agent_spec, agent_version, privileged, checkpoint_hash, agent_kwargs, task, split,
                 seed, episodes_hash, localized: bool = False) -> dict:
     from importlib.metadata import PackageNotFoundError, version
@@ -92,7 +126,7 @@ def make_header(*, agent_name, agent_spec, agent_version, privileged, checkpoint
                   "localized": localized, "checkpoint_hash": checkpoint_hash, "kwargs": dict(agent_kwargs)},
         "task": task, "split": split, "seed": seed, "episodes_hash": episodes_hash,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "code_revision": code_revision(), "factorynav_version": fn_version,
+        "code_revision": code_revision(), "factorynav_version": fn_version, "platform": platform_info(),
     }
 
 
@@ -136,6 +170,11 @@ def read_run(path: str | Path) -> Run:
     if header["version"] != RESULTS_VERSION:
         raise ResultsError(f"{path}: results version {header['version']}; this FactoryNav reads version {RESULTS_VERSION}")
     _check_fields(header["agent"], AGENT_FIELDS, f"{path}: header.agent")
+    if "platform" in header:  # optional: files written before it was recorded have none
+        plat = header["platform"]
+        if not isinstance(plat, dict) or not all(isinstance(v, str) for v in plat.values()):
+            raise ResultsError(f"{path}: header field 'platform' must be an object of strings "
+                               f"(cpu, cpu_capability, renderer, torch, sapien), got {plat!r}")
     for i, r in enumerate(records, start=2):
         if r.get("type") != "episode":
             raise ResultsError(f"{path}: line {i} has type {r.get('type')!r}, expected 'episode'")

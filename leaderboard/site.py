@@ -164,7 +164,7 @@ def build_site(built: dict, out_dir: str | Path, figures: dict[str, str | Path] 
                 h["task"], h["split"], len(recs), f"{100 * metrics.success_rate(recs):.1f} % [{100 * lo:.0f}, {100 * hi:.0f}]",
                 f"[{100 * clo:.0f}, {100 * chi:.0f}]",
                 f"{metrics.spl(recs):.3f}", f"{100 * metrics.collision_rate(recs):.1f} %", a["version"],
-                (a.get("checkpoint_hash") or "—")[:16], h["code_revision"][:12], h["date"][:10],
+                (a.get("checkpoint_hash") or "—")[:16], h["code_revision"][:12], h["date"][:10], tables.machine_label(h),
                 f"✓ {len(h['verification']['episodes_verified'])} episodes" if h.get("verification") else "—")) + "</tr>")
         spec = mine[0]["agent"]
         page = [f"<h1>{html.escape(label)}</h1>",
@@ -172,7 +172,7 @@ def build_site(built: dict, out_dir: str | Path, figures: dict[str, str | Path] 
                 f"version {html.escape(str(spec['version']))}, kwargs <code>{html.escape(str(spec.get('kwargs', {})))}</code></p>",
                 '<table class="runs"><thead><tr>' + "".join(f"<th>{c}</th>" for c in (
                     "task", "split", "episodes", "success [95 % CI]", "95 % CI by target", "SPL", "collisions", "version",
-                    "checkpoint hash", "code revision", "date", "verified")) + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>"]
+                    "checkpoint hash", "code revision", "date", "machine", "verified")) + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>"]
         fig = _geodesic_figure(runs, label, out / "agents" / f"{slug(label)}_geodesic.png")
         if fig:
             page.append(f'<h2>Success against geodesic length</h2><img src="{fig.name}" alt="success against geodesic length">')

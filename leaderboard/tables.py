@@ -42,6 +42,13 @@ def agent_label(header: dict) -> str:
         " †" if agent["privileged"] else " ‡" if agent.get("localized") else "")
 
 
+def machine_label(header: dict) -> str:
+    """Where a run was made (exact re-runs are per machine: `results.platform_info`); "—" for files
+    written before the header recorded it."""
+    plat = header.get("platform")
+    return f"{plat.get('cpu', '?')} ({plat.get('cpu_capability', '?')})" if plat else "—"
+
+
 def collect(results_files, require_complete: bool = True) -> tuple[dict, list[dict], list[str]]:
     """{(agent, split, task): records}, the headers used, and the files rejected (with reasons).
 
@@ -217,14 +224,14 @@ def build(results_files, out_dir: str | Path, require_complete: bool = True) -> 
              "",
              "## Runs", "", "Verified: `factorynav verify FILE --record` re-ran that many of the file's episodes "
              "with the agent and checkpoint of its header and got the same records (for these very file bytes).", "",
-             "| agent | version | task | split | episodes | checkpoint | code revision | date | verified |",
-             "|---|---|---|---|---:|---|---|---|---|"]
+             "| agent | version | task | split | episodes | checkpoint | code revision | date | machine | verified |",
+             "|---|---|---|---|---:|---|---|---|---|---|"]
     for h in headers:
         n = len(runs[(agent_label(h), h["split"], h["task"])])
         v = h.get("verification")
         page.append(f"| {h['agent']['name']} | {h['agent']['version']} | {h['task']} | {h['split']} | {n} | "
                     f"{(h['agent']['checkpoint_hash'] or '—')[:12]} | {h['code_revision'][:12]} | {h['date'][:10]} | "
-                    + (f"✓ {len(v['episodes_verified'])} episodes" if v else "—") + " |")
+                    f"{machine_label(h)} | " + (f"✓ {len(v['episodes_verified'])} episodes" if v else "—") + " |")
     if rejected:
         page += ["", "## Rejected results files", ""] + [f"- {r}" for r in rejected]
     (out / "LEADERBOARD.md").write_text("\n".join(page) + "\n")

@@ -11,6 +11,10 @@ same checkpoint hash — run again with the benchmark's own `run_episode` must g
 Compared field by field: success, collision, timeout, steps and whether there was an error exactly;
 path length, final distance and SPL within `TOLERANCE` (1e-3). Validation (`results.validate_file`)
 checks that a record is possible; this checks that it is what the agent does.
+
+Exact on the machine that made the file. On another CPU model the renderer and torch's kernels may
+round differently and long episodes drift apart (the header's `platform` says where a file was
+made, and a mismatch report names the differences); short episodes still repeat.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factorynav.benchmark.results import ResultsError, validate_file
+from factorynav.benchmark.results import ResultsError, platform_differences, platform_info, validate_file
 
 EXACT_FIELDS = ("episode_id", "success", "collision", "timeout", "steps")
 CLOSE_FIELDS = ("path_length", "final_distance", "spl")
@@ -51,6 +55,7 @@ class VerifyReport:
     split: str
     episodes_in_file: int
     checks: list[EpisodeCheck]
+    platform_differences: list[str] = field(default_factory=list)  # the file's machine against this one
 
     @property
     def ok(self) -> bool:
@@ -146,7 +151,8 @@ def verify_file(path: str | Path, episodes: int | None = DEFAULT_EPISODES, seed:
                 on_episode(check)
     finally:
         env.close()
-    return VerifyReport(Path(path), h["agent"]["name"], h["task"], h["split"], len(by_index), checks)
+    return VerifyReport(Path(path), h["agent"]["name"], h["task"], h["split"], len(by_index), checks,
+                        platform_differences(h.get("platform"), platform_info()))
 
 
 # --- verification records: what the leaderboard marks as verified ---------------------------------

@@ -191,6 +191,19 @@ def test_verify_reruns_the_agent_and_catches_a_tampered_record(tmp_path, capsys)
     code, out, err = _main(["verify", tampered, "--all"], capsys)
     assert code == 2 and "1 of 2 re-run episodes differ" in err
     assert "MISMATCH" in out and "path_length: file" in out and out.count("  ok ") == 1
+    # the header says where the file was made; a mismatch on another machine says how the machines differ
+    here = rio.platform_info()
+    assert rio.read_run(real).header["platform"] == here and set(here) == {"cpu", "cpu_capability", "renderer",
+                                                                          "torch", "sapien"}
+    assert all(isinstance(v, str) and v for v in here.values()) and "another platform" not in err
+    elsewhere = _edited(tampered, tmp_path / "elsewhere.jsonl",
+                        lambda r: r[0]["platform"].update(cpu="Other CPU", cpu_capability="AVX512"))
+    code, _, err = _main(["verify", elsewhere, "--all"], capsys)
+    assert code == 2 and "another platform (cpu: 'Other CPU' -> " in err and "cpu_capability: 'AVX512' -> " in err
+    assert "renderer:" not in err  # only what differs
+    bad = _edited(real, tmp_path / "bad_platform.jsonl", lambda r: r[0].update(platform=["x86"]))
+    with pytest.raises(rio.ResultsError, match="'platform' must be an object of strings"):
+        rio.validate_file(bad)
     # a header whose checkpoint hash the agent does not have cannot be verified
     other = _edited(real, tmp_path / "hash.jsonl", lambda r: r[0]["agent"].update(checkpoint_hash="ab" * 32))
     with pytest.raises(VerifyError, match="checkpoint hash differs"):

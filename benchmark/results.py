@@ -83,8 +83,8 @@ def platform_info() -> dict:
     """What an exact re-run depends on besides the code, the weights and the episodes. On another CPU
     model, lavapipe (which compiles its shaders for the host's vector units) and torch's kernels can
     round differently, and a long episode then ends a few steps apart: the shipped region 1
-    `lstm_dagger` file, re-run on an AVX2 AMD EPYC, repeats 2 of its first 12 episodes' step counts
-    exactly. Recorded so that a mismatch can say whether the machine differs."""
+    `lstm_dagger` file, re-run on an AVX2 AMD EPYC, repeats the step count of 51 of its 100 episodes
+    and the outcome of 98. Recorded so that a mismatch can say whether the machine differs."""
     import platform
 
     import sapien

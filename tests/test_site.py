@@ -79,6 +79,9 @@ def test_agent_link_opens_its_page_with_the_headers(site, browser, tmp_path):
     assert browser.current_url.endswith(f"agents/{slug('alpha')}.html")
     body = browser.find_element(By.TAG_NAME, "body").text
     assert "alpha" in browser.title and "0123456789ab" in body  # the code revision of its results header
+    from factorynav.benchmark.results import platform_info
+
+    assert platform_info()["cpu"] in body  # and the machine it was made on
     rows = browser.find_elements(By.CSS_SELECTOR, "table.runs tbody tr")
     assert len(rows) == 6  # five held-out cells and one training cell
     assert any("FactoryNav-Region1-v0" in r.text and "train" in r.text and "55.0 %" in r.text for r in rows)

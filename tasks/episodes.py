@@ -57,11 +57,14 @@ def canonical_hash(payload: dict) -> str:
 
 
 # --- generation ------------------------------------------------------------------------------
-def _sample_points(rng, occ: OccupancyMap, region: fp.RegionSpec, n: int, clearance: float,
-                   spacing: float, avoid=(), avoid_dist: float = 0.0, main_component: int = 0):
+def sample_points(rng, occ: OccupancyMap, region: fp.RegionSpec, n: int, clearance: float,
+                  spacing: float, keep_away=(), main_component: int = 0, tries: int = 20000):
+    """n free points of `region` at least `clearance` from obstacles, `spacing` apart, and at least
+    d from every point of each (points, d) pair in `keep_away`; rejection sampling, so the same rng
+    gives the same points."""
     x0, y0, x1, y1 = region.bounds
     pts: list[tuple[float, float]] = []
-    for _ in range(20000):
+    for _ in range(tries):
         if len(pts) == n:
             break
         x, y = float(rng.uniform(x0 + 0.5, x1 - 0.5)), float(rng.uniform(y0 + 0.5, y1 - 0.5))
@@ -71,12 +74,17 @@ def _sample_points(rng, occ: OccupancyMap, region: fp.RegionSpec, n: int, cleara
             continue
         if any(math.dist((x, y), p) < spacing for p in pts):
             continue
-        if any(math.dist((x, y), p) < avoid_dist for p in avoid):
+        if any(math.dist((x, y), p) < d for others, d in keep_away for p in others):
             continue
         pts.append((round(x, 3), round(y, 3)))
     if len(pts) < n:
         raise RuntimeError(f"could only place {len(pts)} of {n} points in region {region.index}")
     return pts
+
+
+def reachable_component(occ: OccupancyMap) -> int:
+    """The connected free space the starts and targets are drawn from (the one the channels join)."""
+    return occ.component_of(*fp.REGIONS[0].center) or occ.component_of(*fp.CHANNELS[0].mouth(1))
 
 
 class PathTree:
@@ -131,16 +139,16 @@ def generate(cfg: GenerationConfig = GenerationConfig()) -> dict:
     plan = fp.build_plan(cfg.plan_seed)
     occ = occupancy_for(cfg.plan_seed)
     rng = np.random.default_rng(cfg.seed)
-    main = occ.component_of(*fp.REGIONS[0].center) or occ.component_of(*fp.CHANNELS[0].mouth(1))
+    main = reachable_component(occ)
     starts, targets, trees = {}, {}, {}
     for region in plan.regions:
-        s = _sample_points(rng, occ, region, cfg.starts_per_region, cfg.start_clearance, 3.0,
-                           main_component=main)
+        s = sample_points(rng, occ, region, cfg.starts_per_region, cfg.start_clearance, 3.0,
+                          main_component=main)
         yaws = rng.uniform(-math.pi, math.pi, size=len(s))
         starts[region.index] = [(x, y, round(float(a), 4)) for (x, y), a in zip(s, yaws)]
-        cands = _sample_points(rng, occ, region, cfg.targets_per_region, cfg.target_clearance,
-                               cfg.target_spacing, avoid=s, avoid_dist=cfg.min_target_start_distance,
-                               main_component=main)
+        cands = sample_points(rng, occ, region, cfg.targets_per_region, cfg.target_clearance,
+                              cfg.target_spacing, keep_away=[(s, cfg.min_target_start_distance)],
+                              main_component=main)
         order = rng.permutation(len(cands))  # a seeded random split: same spatial distribution
         parts = np.array_split(order, len(SPLITS))
         targets[region.index] = {

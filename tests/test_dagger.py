@@ -290,6 +290,14 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
     loaded = torch.load(tmp_path / "models" / "region1.pt", weights_only=True)
     assert "optimizer" not in loaded and loaded["recipe"] == "dagger"
     assert "| region1 | FactoryNav-Region1-v0 |" in (tmp_path / "models" / "README.md").read_text()
+    # a study on targets beyond the training split never becomes a benchmark model
+    study = tmp_path / "study"
+    study.mkdir()
+    for name in ("best.pt", "last.pt"):
+        ck = torch.load(tmp_path / "run" / name, weights_only=False)
+        torch.save(dict(ck, config=dict(ck["config"], extra_targets=3)), study / name)
+    with pytest.raises(ValueError, match="3 targets beyond the training split"):
+        dagger.ship(study, tmp_path / "study_models")
     # a run that only ran out of rounds goes on when given more
     more = dagger.train(dataclasses.replace(cfg, rounds=3))
     assert more["round"] == 3 and more["env_steps"] > state["env_steps"]

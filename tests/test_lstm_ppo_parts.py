@@ -234,6 +234,47 @@ def test_channel_share_is_checked_and_sets_the_mix():
     assert abs(shares[0] - 0.25) < 0.06 and abs(shares[1] - 0.6) < 0.06, shares
 
 
+def test_extra_training_targets_keep_the_splits_spacing_from_every_split_and_say_when_they_do_not_fit(capsys):
+    import math
+
+    import pytest
+
+    from factorynav.baselines.lstm_ppo import curriculum
+    from factorynav.tasks import episodes as ep
+    from factorynav.tasks.occupancy import occupancy_for
+
+    base = ep.load()
+    occ = occupancy_for(base["generation"]["plan_seed"])
+    g = ep.GenerationConfig()
+    extra = curriculum.extra_training_targets(base, occ, 4, 12)
+    assert extra == curriculum.extra_training_targets(base, occ, 4, 12)  # the same n, the same targets
+    assert [t[2] for t in extra] == [f"R4-X{k:02d}" for k in range(12)]
+    split_xy = [tuple(t["xy"]) for s in ep.SPLITS for t in base["targets"]["4"][s]]
+    starts = [tuple(s[:2]) for s in base["starts"]["4"]]
+    for i, (x, y, _) in enumerate(extra):
+        assert occ.clearance_at(x, y) >= g.target_clearance and occ.component_of(x, y) == ep.reachable_component(occ)
+        assert min(math.dist((x, y), p) for p in split_xy + [e[:2] for e in extra[:i]]) >= g.target_spacing
+        assert min(math.dist((x, y), p) for p in starts) >= g.min_target_start_distance
+    with pytest.raises(ValueError, match=r"does not fit region 3 .*could only place \d+ of 200"):
+        curriculum.extra_training_targets(base, occ, 3, 200)
+    with pytest.raises(ValueError, match="whole number >= 0"):
+        curriculum.region_curriculum(4, extra_targets=-2)
+    plain = curriculum.region_curriculum(4)["tasks"]["FactoryNav-Region4-v0"]
+    more = curriculum.region_curriculum(4, extra_targets=12)["tasks"]["FactoryNav-Region4-v0"]
+    ids = lambda eps: {e["target_id"] for e in eps}
+    assert not any("-X" in t for t in ids(plain["train"]))
+    assert {t[2] for t in extra} <= ids(more["train"]) and ids(plain["train"]) <= ids(more["train"])
+    assert not ids(more["train"]) & {t["id"] for s in ("validation", "heldout") for t in base["targets"]["4"][s]}
+    assert more["validation"] == plain["validation"]  # selection still uses the validation split
+    from factorynav.baselines.dagger import train as dagger
+
+    for argv, says in ((["--extra-targets", "-1"], ">= 0"), (["--extra-targets", "200", "--task", "FactoryNav-Region3-v0"], "does not fit"),
+                       (["--extra-targets", "3", "--task", "FactoryNav-Full-v0"], "takes a region task")):
+        with pytest.raises(SystemExit):
+            dagger.main(argv + ["--run-dir", "/nonexistent"])
+        assert says in capsys.readouterr().err
+
+
 def test_truncation_bootstrap_only_where_the_time_limit_cut():
     from factorynav.baselines.lstm_ppo.train import truncation_bootstrap
 

@@ -71,6 +71,7 @@ class DaggerConfig:
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
     camera_jitter: float = 0.0  # > 0: fit each episode as seen by a jittered camera (shift, RGB gain; `jittered_frames`)
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
+    extra_targets: int = 0  # a study, not the benchmark's protocol: this many targets beyond the 40 (`curriculum.extra_training_targets`)
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
     aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
@@ -303,9 +304,11 @@ def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
     region = TASKS[cfg.task].region if cfg.task in TASKS else None
     if region is None:
         return None
-    path = run_dir / "training_episodes.json"
+    # one file per target set, so a resume with another --extra-targets never reuses a stale one
+    path = run_dir / ("training_episodes.json" if not cfg.extra_targets else f"training_episodes_extra{cfg.extra_targets}.json")
     if not path.exists():
-        curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share), path)
+        curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share,
+                                                      extra_targets=cfg.extra_targets), path)
     return str(path)
 
 
@@ -490,6 +493,9 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     run_dir, models_dir = Path(run_dir), Path(models_dir or DAGGER_MODELS_DIR)
     best, last = load_checkpoint(run_dir / "best.pt"), load_checkpoint(run_dir / "last.pt")
     cfg = config_from_dict(best["config"])
+    if cfg.extra_targets:
+        raise ValueError(f"{run_dir} was trained on {cfg.extra_targets} targets beyond the training split "
+                         "(--extra-targets, a study): the benchmark's models train on the training targets only")
     region = TASKS[cfg.task].region
     name = "global" if region is None else f"region{region}"
     models_dir.mkdir(parents=True, exist_ok=True)
@@ -594,6 +600,23 @@ def config_from_dict(d: dict) -> DaggerConfig:
     return DaggerConfig(**d)
 
 
+def _check_extra_targets(p: argparse.ArgumentParser, cfg: DaggerConfig) -> None:
+    from factorynav.baselines.lstm_ppo import curriculum
+    from factorynav.tasks import episodes as ep
+    from factorynav.tasks.occupancy import occupancy_for
+    from factorynav.tasks.registration import TASKS
+
+    region = TASKS[cfg.task].region if cfg.task in TASKS else None
+    if region is None or cfg.episodes_path:
+        p.error("--extra-targets adds targets to a region task's own curriculum; it takes a region task "
+                f"(FactoryNav-Region1-v0 ... Region4-v0) and no --episodes-path, got {cfg.task}")
+    base = ep.load()
+    try:
+        curriculum.extra_training_targets(base, occupancy_for(base["generation"]["plan_seed"]), region, cfg.extra_targets)
+    except ValueError as e:
+        p.error(str(e))
+
+
 def main(argv=None) -> None:
     from factorynav.baselines.lstm_ppo.train import _flag
 
@@ -623,6 +646,10 @@ def main(argv=None) -> None:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not cfg.aux_scan_range > 0:
         p.error(f"--aux-scan-range must be > 0 (metres), got {cfg.aux_scan_range}")
+    if cfg.extra_targets < 0:
+        p.error(f"--extra-targets must be >= 0 (0: the training targets only), got {cfg.extra_targets}")
+    if cfg.extra_targets:
+        _check_extra_targets(p, cfg)
     if not ship_only:
         train(cfg)
     if ship_after or ship_only:

@@ -12,7 +12,11 @@ training episodes are the region's training targets *plus* those channel jobs:
   fresh policy meets arrivals early (with only the full episodes, 55 % of region 1's first 86 k
   steps ended in collisions and 9 % in arrivals);
 * the channel episodes are repeated so that they are `channel_share` of what is sampled (a
-  quarter by default, as the shipped models were trained).
+  quarter by default, as the shipped models were trained);
+* optionally (`extra_targets` N, a study of how success on new targets grows with the number of
+  training targets, not the benchmark's protocol): N more targets drawn by the episodes file's own
+  rule (clearance, spacing) and kept as far from *every* split's targets as those are from each
+  other, so none lies nearer a held-out or validation target than the training targets do.
 
 The held-out split is the benchmark's held-out split of the region, unchanged, so the held-out
 success that decides when training stops is measured with the benchmark's own episodes. A second
@@ -21,6 +25,7 @@ builder makes the trivial variant used by the learning test: the target in view,
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -35,6 +40,8 @@ SUBGOAL_DEPTH_M = 1.0  # a channel sub-goal lies this far past the doorway, insi
 ENTRY_DEPTH_M = 1.0
 ENTRY_YAW_JITTER = (-0.4, 0.0, 0.4)
 CHANNEL_SHARE = 0.25
+EXTRA_TARGETS_STREAM = 3  # the rng stream of extra targets, apart from the episodes file's own draws
+EXTRA_TARGET_TRIES = 40000
 
 
 def channel_subgoal(channel: fp.ChannelSpec, into_region: int) -> tuple[float, float]:
@@ -52,15 +59,39 @@ def region_channels(region: int) -> list[fp.ChannelSpec]:
     return [c for c in fp.CHANNELS if region in c.regions]
 
 
-def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_share: float = CHANNEL_SHARE) -> dict:
+def extra_training_targets(base: dict, occ, region: int, n: int) -> list[tuple[float, float, str]]:
+    """n targets beyond the split's, placed like the split's and at least the split's own spacing
+    from every target of every split (and as far from the starts); the same n always gives the
+    same targets, and a region with no room for n says how many fit."""
+    g = ep.GenerationConfig(**{k: v for k, v in base["generation"].items()
+                               if k in {f.name for f in dataclasses.fields(ep.GenerationConfig)}})
+    split_targets = [tuple(t["xy"]) for split in ep.SPLITS for t in base["targets"][str(region)][split]]
+    starts = [tuple(s[:2]) for s in base["starts"][str(region)]]
+    rng = np.random.default_rng([g.seed, region, EXTRA_TARGETS_STREAM])
+    try:
+        pts = ep.sample_points(rng, occ, fp.REGION_BY_INDEX[region], n, g.target_clearance, g.target_spacing,
+                               keep_away=[(split_targets, g.target_spacing), (starts, g.min_target_start_distance)],
+                               main_component=ep.reachable_component(occ), tries=EXTRA_TARGET_TRIES)
+    except RuntimeError as e:
+        raise ValueError(f"extra_targets={n} does not fit region {region} at the splits' spacing "
+                         f"({g.target_spacing} m): {e}") from None
+    return [(x, y, f"R{region}-X{k:02d}") for k, (x, y) in enumerate(pts)]
+
+
+def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_share: float = CHANNEL_SHARE,
+                      extra_targets: int = 0) -> dict:
     if not 0 < channel_share < 1:
         raise ValueError(f"channel_share must lie strictly between 0 and 1, got {channel_share}")
+    if not (isinstance(extra_targets, int) and extra_targets >= 0):
+        raise ValueError(f"extra_targets must be a whole number >= 0 (0: the training targets only), got {extra_targets!r}")
     base = ep.load(base_path)
     occ = occupancy_for(base["generation"]["plan_seed"])
     task_id = ep.task_id_for_region(region)
     starts = [tuple(s) for s in base["starts"][str(region)]]
     entries = [p for c in region_channels(region) for p in entry_poses(c, region)]
     targets = [(*t["xy"], t["id"]) for t in base["targets"][str(region)]["train"]]
+    if extra_targets:
+        targets += extra_training_targets(base, occ, region, extra_targets)
     subgoals = []
     for c in region_channels(region):
         other = c.regions[0] if c.regions[1] == region else c.regions[1]
@@ -88,8 +119,9 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_s
     repeat = max(1, round(channel_share / (1 - channel_share) * len(plain) / len(channel)))
     train = plain + [dict(r, episode_id=f"{r['episode_id']}-rep{k}") for k in range(repeat) for r in channel]
     tasks = {task_id: {"train": train, "validation": ep.episodes_for(task_id, "validation", base_path)}}
+    extra = f" + {extra_targets} extra targets" if extra_targets else ""
     return ep.derive(base, tasks, purpose=f"lstm_ppo training curriculum for region {region}: training "
-                     f"targets + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes)")
+                     f"targets{extra} + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes)")
 
 
 def late_start(rec: dict, remaining: float, ep_id: str, occ) -> dict | None:

@@ -255,7 +255,7 @@ def test_unknown_option_is_refused():
         dagger.config_from_dict({"rounds": 2, "epoch": 3})
 
 
-def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
+def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys, monkeypatch):
     from factorynav.baselines.dagger.agent import LSTMDaggerAgent
 
     cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=4, episodes_per_round=2,
@@ -296,8 +296,15 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys):
     for name in ("best.pt", "last.pt"):
         ck = torch.load(tmp_path / "run" / name, weights_only=False)
         torch.save(dict(ck, config=dict(ck["config"], extra_targets=3)), study / name)
+    shutil.copyfile(tmp_path / "run" / "log.jsonl", study / "log.jsonl")
+    monkeypatch.setattr("factorynav.baselines.dagger.agent.DAGGER_MODELS_DIR", tmp_path / "benchmark_models")
     with pytest.raises(ValueError, match="3 targets beyond the training split"):
-        dagger.ship(study, tmp_path / "study_models")
+        dagger.ship(study)
+    monkeypatch.undo()
+    assert "--extra-targets 3" in dagger.ship(study, tmp_path / "study_record")["command"]  # a record elsewhere
+    with pytest.raises(SystemExit):
+        dagger.main(["--extra-targets", "3", "--ship-only", "--run-dir", str(study)])
+    assert "is a study" in capsys.readouterr().err
     # a run that only ran out of rounds goes on when given more
     more = dagger.train(dataclasses.replace(cfg, rounds=3))
     assert more["round"] == 3 and more["env_steps"] > state["env_steps"]

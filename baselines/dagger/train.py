@@ -493,9 +493,10 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     run_dir, models_dir = Path(run_dir), Path(models_dir or DAGGER_MODELS_DIR)
     best, last = load_checkpoint(run_dir / "best.pt"), load_checkpoint(run_dir / "last.pt")
     cfg = config_from_dict(best["config"])
-    if cfg.extra_targets:
+    if cfg.extra_targets and models_dir.resolve() == Path(DAGGER_MODELS_DIR).resolve():
         raise ValueError(f"{run_dir} was trained on {cfg.extra_targets} targets beyond the training split "
-                         "(--extra-targets, a study): the benchmark's models train on the training targets only")
+                         "(--extra-targets, a study): the benchmark's models train on the training targets only; "
+                         "pass another models_dir to keep it as a record")
     region = TASKS[cfg.task].region
     name = "global" if region is None else f"region{region}"
     models_dir.mkdir(parents=True, exist_ok=True)
@@ -646,6 +647,9 @@ def main(argv=None) -> None:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not cfg.aux_scan_range > 0:
         p.error(f"--aux-scan-range must be > 0 (metres), got {cfg.aux_scan_range}")
+    if (ship_after or ship_only) and cfg.extra_targets:
+        p.error("--ship copies into the benchmark's models, which train on the training targets only; "
+                "a run with --extra-targets is a study and is kept as a record (`ship(run_dir, models_dir)`)")
     if cfg.extra_targets < 0:
         p.error(f"--extra-targets must be >= 0 (0: the training targets only), got {cfg.extra_targets}")
     if cfg.extra_targets:

@@ -295,13 +295,18 @@ def _payload(net, opt, cfg, state, rng, average=None, scan=None) -> dict:
                 torch_rng=torch.get_rng_state(), recipe="dagger")
 
 
+def _task_region(task: str) -> int | None:
+    from factorynav.tasks.registration import TASKS
+
+    return TASKS[task].region if task in TASKS else None
+
+
 def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
     if cfg.episodes_path:
         return cfg.episodes_path
     from factorynav.baselines.lstm_ppo import curriculum
-    from factorynav.tasks.registration import TASKS
 
-    region = TASKS[cfg.task].region if cfg.task in TASKS else None
+    region = _task_region(cfg.task)
     if region is None:
         return None
     # one file per target set, so a resume with another --extra-targets never reuses a stale one
@@ -605,12 +610,12 @@ def _check_extra_targets(p: argparse.ArgumentParser, cfg: DaggerConfig) -> None:
     from factorynav.baselines.lstm_ppo import curriculum
     from factorynav.tasks import episodes as ep
     from factorynav.tasks.occupancy import occupancy_for
-    from factorynav.tasks.registration import TASKS
 
-    region = TASKS[cfg.task].region if cfg.task in TASKS else None
+    region = _task_region(cfg.task)
     if region is None or cfg.episodes_path:
+        got = f"--episodes-path {cfg.episodes_path}" if cfg.episodes_path else f"--task {cfg.task}"
         p.error("--extra-targets adds targets to a region task's own curriculum; it takes a region task "
-                f"(FactoryNav-Region1-v0 ... Region4-v0) and no --episodes-path, got {cfg.task}")
+                f"(FactoryNav-Region1-v0 ... Region4-v0) and no --episodes-path, got {got}")
     base = ep.load()
     try:
         curriculum.extra_training_targets(base, occupancy_for(base["generation"]["plan_seed"]), region, cfg.extra_targets)

@@ -25,7 +25,6 @@ builder makes the trivial variant used by the learning test: the target in view,
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -63,8 +62,7 @@ def extra_training_targets(base: dict, occ, region: int, n: int) -> list[tuple[f
     """n targets beyond the split's, placed like the split's and at least the split's own spacing
     from every target of every split (and as far from the starts); the same n always gives the
     same targets, and a region with no room for n says how many fit."""
-    g = ep.GenerationConfig(**{k: v for k, v in base["generation"].items()
-                               if k in {f.name for f in dataclasses.fields(ep.GenerationConfig)}})
+    g = ep.GenerationConfig(**base["generation"])  # the file records the config it was generated with
     split_targets = [tuple(t["xy"]) for split in ep.SPLITS for t in base["targets"][str(region)][split]]
     starts = [tuple(s[:2]) for s in base["starts"][str(region)]]
     rng = np.random.default_rng([g.seed, region, EXTRA_TARGETS_STREAM])

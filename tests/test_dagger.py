@@ -210,6 +210,52 @@ def test_camera_jitter_shifts_and_tints_each_episode_consistently_and_leaves_dep
         dagger.main(["--camera-jitter", "1.5", "--run-dir", "/nonexistent"])
 
 
+def test_target_jitter_moves_each_episodes_target_to_one_world_point_and_mirrors_with_the_world():
+    from factorynav.tasks.observations import target_polar
+
+    rng = np.random.default_rng(5)
+    a, b = _fake_episode(rng, 6), _fake_episode(rng, 4)
+    goals = np.float64([[3.0, -2.0], [-1.0, 4.0]])
+    for e, goal in zip((a, b), goals):  # a consistent episode: poses and the target they see
+        e["pose"] = np.column_stack([rng.uniform(-5, 5, (len(e["label"]), 2)),
+                                     rng.uniform(-np.pi, np.pi, len(e["label"]))]).astype(np.float32)
+        e["target"] = target_polar(np, e["pose"].astype(np.float64), np.tile(goal, (len(e["label"]), 1))).astype(np.float32)
+    spans = [(0, 1, 5), (1, 0, 4)]
+    target, pose = (fitting.gather([a, b], spans, k) for k in ("target", "pose"))
+    assert np.allclose(fitting.jittered_targets(target, pose, spans, np.zeros((2, 2), np.float32)), target, atol=1e-5)
+    offsets = np.float32([[0.4, -0.3], [-0.2, 0.5]])
+    got = fitting.jittered_targets(target, pose, spans, offsets)
+    rows = [(0, slice(0, 4), a["pose"][1:5]), (1, slice(4, 8), b["pose"][0:4])]
+    for j, r, poses in rows:  # each episode's input is its target moved by its own offset, in the world frame
+        want = target_polar(np, poses.astype(np.float64), np.tile(goals[j] + offsets[j], (len(poses), 1)))
+        assert np.allclose(got[r], want, atol=1e-4)
+    assert np.array_equal(target, fitting.gather([a, b], spans, "target"))  # inputs untouched
+    # the mirror image of a jittered episode is the mirrored episode jittered by the mirrored offset
+    ma, mb = fitting.mirrored(a), fitting.mirrored(b)
+    mirrored_got = fitting.jittered_targets(fitting.gather([ma, mb], spans, "target"), fitting.gather([ma, mb], spans, "pose"),
+                                            spans, offsets * np.float32([1, -1]))
+    assert np.allclose(mirrored_got, got * np.float32([1, -1]), atol=1e-4)
+    # draws: inside the disc, spread over it
+    draws = fitting.target_offsets(2000, 0.6, np.random.default_rng(0))
+    radii = np.hypot(draws[:, 0], draws[:, 1])
+    assert radii.max() <= 0.6 + 1e-6 and 0.35 < np.median(radii) < 0.5 and abs(draws.mean(0)).max() < 0.03
+    # a fit with it sees other inputs (another loss); a pool without poses is refused in words
+    cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
+    losses = []
+    for radius in (0.0, 0.0, 0.6):
+        torch.manual_seed(0)
+        net = LocalRegionNet().eval()
+        losses.append(fitting.fit(net, torch.optim.Adam(net.parameters()), [a, b],
+                                  dataclasses.replace(cfg, target_jitter=radius), np.random.default_rng(1)))
+    assert losses[0] == losses[1] != losses[2] and math.isfinite(losses[2])
+    with pytest.raises(ValueError, match="without 'pose'"):
+        fitting.fit(LocalRegionNet(), torch.optim.Adam(LocalRegionNet().parameters()), [_fake_episode(rng, 3)],
+                    dataclasses.replace(cfg, target_jitter=0.5), np.random.default_rng(1))
+    for bad in ("1.5", "-0.1"):
+        with pytest.raises(SystemExit):
+            dagger.main(["--target-jitter", bad, "--run-dir", "/nonexistent"])
+
+
 def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_the_world(occupancy):
     from factorynav.tasks.lidar import GridLidar
 

@@ -1,10 +1,10 @@
 """Behaviour cloning of the DAgger student on the pooled, expert-labelled episodes: batches of whole
-episodes in truncated-backprop windows, the mirror and camera-jitter augmentations, a weight average
+episodes in truncated-backprop windows, the mirror, camera-jitter and target-jitter augmentations, a weight average
 and an auxiliary scan head. `train.py` (the loop) and `refit.py` (a fresh fit on a finished pool) call `fit`; nothing
 here collects, validates or saves.
 
 `cfg` below is a `train.DaggerConfig` (or anything with its fitting fields: `epochs_per_round`,
-`fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `camera_jitter`, `max_grad_norm`).
+`fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `camera_jitter`, `target_jitter`, `max_grad_norm`).
 """
 
 from __future__ import annotations
@@ -84,11 +84,40 @@ def jittered_frames(rgb: np.ndarray, depth: np.ndarray, spans: list, jitter: lis
     return rgb, depth
 
 
-def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[tuple] | None = None):
+def target_offsets(n_episodes: int, radius: float, rng: np.random.Generator) -> np.ndarray:
+    """One world-frame offset per episode of a batch, uniform over the disc of `radius` metres."""
+    r = radius * np.sqrt(rng.random(n_episodes))
+    a = rng.uniform(-np.pi, np.pi, n_episodes)
+    return np.stack([r * np.cos(a), r * np.sin(a)], 1).astype(np.float32)
+
+
+def jittered_targets(target: np.ndarray, pose: np.ndarray, spans: list, offsets: np.ndarray) -> np.ndarray:
+    """A window's gathered target inputs (distance, bearing in the robot frame) as if each episode's
+    target had been `offsets[j]` metres away (world frame, one fixed point for the whole episode; the
+    labels still lead to the real one). Input noise on the goal: the student of 40 training targets fails
+    more often the farther a new target lies from them, and this asks it to answer alike for nearby goals
+    without ever being taught to drive to a point that is not a training target."""
+    out, row = target.copy(), 0
+    for j, a, b in spans:
+        rows = slice(row, row + b - a)
+        yaw = pose[rows, 2].astype(np.float64)
+        d, bearing = target[rows, 0].astype(np.float64), target[rows, 1].astype(np.float64)
+        ox, oy = offsets[j]
+        # the offset turned into the robot frame, R(-yaw) @ (ox, oy)
+        x = d * np.cos(bearing) + np.cos(yaw) * ox + np.sin(yaw) * oy
+        y = d * np.sin(bearing) - np.sin(yaw) * ox + np.cos(yaw) * oy
+        out[rows, 0], out[rows, 1] = np.hypot(x, y), np.arctan2(y, x)
+        row += b - a
+    return out
+
+
+def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[tuple] | None = None,
+             offsets: np.ndarray | None = None):
     """Yield (squashed mean actions, normalised labels, LSTM outputs, spans) of every real step,
     `window` steps at a time, whole episodes from a zero LSTM state; the state is carried (detached)
     across windows. `spans` lists the window's (episode j, first step, end step) in row order.
-    `jitter` (`camera_jitter`, one per episode) changes the frames the CNNs see."""
+    `jitter` (`camera_jitter`, one per episode) changes the frames the CNNs see, `offsets`
+    (`target_offsets`) the target input."""
     length = max(len(e["label"]) for e in batch)
     valid = torch.zeros(length, len(batch), dtype=torch.bool)
     for j, e in enumerate(batch):
@@ -101,6 +130,8 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[t
         obs = {k: gather(batch, spans, k) for k in OBS_KEYS}
         if jitter is not None:
             obs["rgb"], obs["depth"] = jittered_frames(obs["rgb"], obs["depth"], spans, jitter)
+        if offsets is not None:
+            obs["target"] = jittered_targets(obs["target"], gather(batch, spans, "pose"), spans, offsets)
         x = preprocess(obs)
         j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `spans`
         emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
@@ -120,6 +151,8 @@ def mirrored(episode: dict) -> dict:
     out = dict(episode, rgb=episode["rgb"][:, :, ::-1], depth=episode["depth"][:, :, ::-1],
                target=episode["target"] * flip, prev_velocity=episode["prev_velocity"] * flip,
                label=episode["label"] * flip)
+    if "pose" in episode:  # the mirror image of the pose: the same x, y and heading negated
+        out["pose"] = episode["pose"] * np.float32([1.0, -1.0, -1.0])
     if "scan" in episode:  # beam i looks at angle 2*pi*i/N counter-clockwise; its mirror image is beam -i
         out["scan"] = np.roll(episode["scan"][:, ::-1], 1, axis=1)
     return out
@@ -183,6 +216,9 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
         average: WeightAverage | None = None, scan: ScanAuxiliary | None = None) -> float:
     """Behaviour cloning on the pool; returns the mean per-window imitation loss. `average` follows
     the weights after every step; `scan` adds its weighted loss (and keeps its own mean)."""
+    if cfg.target_jitter > 0 and any("pose" not in e for e in pool):
+        raise ValueError("target_jitter moves each episode's target in the world frame, which needs the recorded "
+                         "poses; this pool has episodes without 'pose' (saved before poses were kept): fit it with target_jitter=0")
     net.train()
     losses: list[float] = []
     if scan is not None:
@@ -190,7 +226,8 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
     for idx in _batches(pool, cfg, rng):
         batch = [mirrored(pool[i]) if cfg.mirror and rng.random() < 0.5 else pool[i] for i in idx]
         jitter = camera_jitter(len(batch), cfg.camera_jitter, rng) if cfg.camera_jitter > 0 else None
-        for pred, labels, feat, spans in _windows(net, batch, cfg.window, jitter):
+        offsets = target_offsets(len(batch), cfg.target_jitter, rng) if cfg.target_jitter > 0 else None
+        for pred, labels, feat, spans in _windows(net, batch, cfg.window, jitter, offsets):
             loss = ((pred - labels) ** 2).sum(-1).mean()
             extra = scan.loss(feat, spans, batch) if scan is not None else None
             opt.zero_grad()

@@ -19,6 +19,7 @@ which labels every state the student visits. Each round:
    mean action and the label in normalised action units; with `ema_decay`, a Polyak average of the
    weights over fitting steps is the student that drives the next round, is validated and ships;
    with `camera_jitter`, each episode is fitted as a slightly shifted, re-tinted camera saw it;
+   with `target_jitter`, its target input as if the target lay a little elsewhere (labels unchanged);
    with `aux_scan_weight`, a training-only head also predicts from the LSTM's output a short-range
    scan all round the robot (`ScanAuxiliary`), so the memory must keep what the camera no longer sees;
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
@@ -54,7 +55,8 @@ from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAM
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
-RELABELLED_KEYS = ("target", "prev_reward", "label")  # what another target changes in a recorded path
+RELABELLED_KEYS = ("target", "prev_reward", "label")
+MAX_TARGET_JITTER = 1.2  # m: the episodes file's spacing between any two targets of any split  # what another target changes in a recorded path
 
 
 @dataclass
@@ -70,6 +72,7 @@ class DaggerConfig:
     fit_samples_per_round: int = 300_000
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
     camera_jitter: float = 0.0  # > 0: fit each episode as seen by a jittered camera (shift, RGB gain; `jittered_frames`)
+    target_jitter: float = 0.0  # m, > 0: fit each episode's target input as if its target were up to this far off (`jittered_targets`)
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     extra_targets: int = 0  # a study, not the benchmark's protocol: this many targets beyond the 40 (`curriculum.extra_training_targets`)
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
@@ -648,6 +651,9 @@ def main(argv=None) -> None:
         p.error(f"--ema-decay must be in [0, 1) (0: no averaging; 0.999 averages over about 1,000 fitting steps), got {cfg.ema_decay}")
     if not 0 <= cfg.camera_jitter < 1:
         p.error(f"--camera-jitter must be in [0, 1) (0: off; 0.2 scales RGB by 0.8-1.2 and shifts by up to one depth pixel), got {cfg.camera_jitter}")
+    if not 0 <= cfg.target_jitter <= MAX_TARGET_JITTER:
+        p.error(f"--target-jitter must be in [0, {MAX_TARGET_JITTER}] metres (0: off; above that one training target's "
+                f"noise would reach the next one's, the splits' {MAX_TARGET_JITTER} m spacing), got {cfg.target_jitter}")
     if not cfg.aux_scan_weight >= 0:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not cfg.aux_scan_range > 0:

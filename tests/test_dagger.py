@@ -174,6 +174,19 @@ def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
 
 
 
+def _assert_option_changes_the_fit_only_when_on(pool: list[dict], **option) -> None:
+    """Off twice gives the same loss bit for bit; on, another finite one (from the same weights and RNG)."""
+    (name, value), = option.items()
+    cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
+    losses = []
+    for v in (0.0, 0.0, value):
+        torch.manual_seed(0)
+        net = LocalRegionNet().eval()
+        losses.append(fitting.fit(net, torch.optim.Adam(net.parameters()), pool,
+                                  dataclasses.replace(cfg, **{name: v}), np.random.default_rng(1)))
+    assert losses[0] == losses[1] != losses[2] and math.isfinite(losses[2])
+
+
 def test_camera_jitter_shifts_and_tints_each_episode_consistently_and_leaves_depth_values_alone():
     rng = np.random.default_rng(4)
     a, b = _fake_episode(rng, 6), _fake_episode(rng, 4)
@@ -198,14 +211,7 @@ def test_camera_jitter_shifts_and_tints_each_episode_consistently_and_leaves_dep
     gains = np.stack([g for _, _, g in draws])
     assert gains.min() >= 0.8 * 0.9 and gains.max() <= 1.2 * 1.1 and gains.std() > 0.05
     # a fit with it draws from the RNG and sees other inputs (another loss); without it, nothing changes
-    cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
-    losses = []
-    for jitter_strength in (0.0, 0.0, 0.3):
-        torch.manual_seed(0)
-        net = LocalRegionNet().eval()
-        losses.append(fitting.fit(net, torch.optim.Adam(net.parameters()), [a, b],
-                                  dataclasses.replace(cfg, camera_jitter=jitter_strength), np.random.default_rng(1)))
-    assert losses[0] == losses[1] != losses[2] and math.isfinite(losses[2])
+    _assert_option_changes_the_fit_only_when_on([a, b], camera_jitter=0.3)
     with pytest.raises(SystemExit):
         dagger.main(["--camera-jitter", "1.5", "--run-dir", "/nonexistent"])
 
@@ -240,14 +246,8 @@ def test_target_jitter_moves_each_episodes_target_to_one_world_point_and_mirrors
     radii = np.hypot(draws[:, 0], draws[:, 1])
     assert radii.max() <= 0.6 + 1e-6 and 0.35 < np.median(radii) < 0.5 and abs(draws.mean(0)).max() < 0.03
     # a fit with it sees other inputs (another loss); a pool without poses is refused in words
+    _assert_option_changes_the_fit_only_when_on([a, b], target_jitter=0.6)
     cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
-    losses = []
-    for radius in (0.0, 0.0, 0.6):
-        torch.manual_seed(0)
-        net = LocalRegionNet().eval()
-        losses.append(fitting.fit(net, torch.optim.Adam(net.parameters()), [a, b],
-                                  dataclasses.replace(cfg, target_jitter=radius), np.random.default_rng(1)))
-    assert losses[0] == losses[1] != losses[2] and math.isfinite(losses[2])
     with pytest.raises(ValueError, match="without 'pose'"):
         fitting.fit(LocalRegionNet(), torch.optim.Adam(LocalRegionNet().parameters()), [_fake_episode(rng, 3)],
                     dataclasses.replace(cfg, target_jitter=0.5), np.random.default_rng(1))

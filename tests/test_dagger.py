@@ -232,9 +232,15 @@ def test_target_jitter_moves_each_episodes_target_to_one_world_point_and_mirrors
     offsets = np.float32([[0.4, -0.3], [-0.2, 0.5]])
     got = fitting.jittered_targets(target, pose, spans, offsets)
     rows = [(0, slice(0, 4), a["pose"][1:5]), (1, slice(4, 8), b["pose"][0:4])]
-    for j, r, poses in rows:  # each episode's input is its target moved by its own offset, in the world frame
-        want = target_polar(np, poses.astype(np.float64), np.tile(goals[j] + offsets[j], (len(poses), 1)))
+    for j, r, poses in rows:  # each episode's input is its target moved by its own offset, in the world frame,
+        true = target_polar(np, poses.astype(np.float64), np.tile(goals[j], (len(poses), 1)))
+        shrink = np.minimum(1.0, true[:, :1] / fitting.TARGET_JITTER_FULL_AT)  # the whole offset from 3 m out
+        want = target_polar(np, poses.astype(np.float64), goals[j] + offsets[j] * shrink)
         assert np.allclose(got[r], want, atol=1e-4)
+    assert (target[:, 0] < fitting.TARGET_JITTER_FULL_AT).any() and (target[:, 0] > fitting.TARGET_JITTER_FULL_AT).any()
+    # so the bearing is never off by more than asin(radius / 3 m), however near the target
+    turn = np.abs(np.remainder(got[:, 1] - target[:, 1] + np.pi, 2 * np.pi) - np.pi)
+    assert turn.max() <= np.arcsin(np.hypot(*offsets.T).max() / fitting.TARGET_JITTER_FULL_AT) + 1e-4
     assert np.array_equal(target, fitting.gather([a, b], spans, "target"))  # inputs untouched
     # the mirror image of a jittered episode is the mirrored episode jittered by the mirrored offset
     ma, mb = fitting.mirrored(a), fitting.mirrored(b)

@@ -91,18 +91,25 @@ def target_offsets(n_episodes: int, radius: float, rng: np.random.Generator) -> 
     return np.stack([r * np.cos(a), r * np.sin(a)], 1).astype(np.float32)
 
 
+TARGET_JITTER_FULL_AT = 3.0  # m: farther from its target an episode's offset is whole; nearer, it shrinks with the distance
+
+
 def jittered_targets(target: np.ndarray, pose: np.ndarray, spans: list, offsets: np.ndarray) -> np.ndarray:
     """A window's gathered target inputs (distance, bearing in the robot frame) as if each episode's
-    target had been `offsets[j]` metres away (world frame, one fixed point for the whole episode; the
-    labels still lead to the real one). Input noise on the goal: the student of 40 training targets fails
-    more often the farther a new target lies from them, and this asks it to answer alike for nearby goals
-    without ever being taught to drive to a point that is not a training target."""
+    target had been `offsets[j]` metres away in the world frame (the labels still lead to the real one).
+    Input noise on the goal: the student of 40 training targets fails more often the farther a new target
+    lies from them, and this asks it to answer alike for nearby goals without ever being taught to drive
+    to a point that is not a training target. Within `TARGET_JITTER_FULL_AT` of the target the offset
+    shrinks in proportion to the distance, so the bearing is never off by more than asin(radius / 3 m):
+    a whole offset near the target makes its bearing say nothing while the labels still turn to the real
+    one, and a fit with it (0.6 m, whole everywhere) collapsed to a constant turn command by round 4."""
     out, row = target.copy(), 0
     for j, a, b in spans:
         rows = slice(row, row + b - a)
         yaw = pose[rows, 2].astype(np.float64)
         d, bearing = target[rows, 0].astype(np.float64), target[rows, 1].astype(np.float64)
-        ox, oy = offsets[j]
+        shrink = np.minimum(1.0, d / TARGET_JITTER_FULL_AT)
+        ox, oy = offsets[j, 0] * shrink, offsets[j, 1] * shrink
         # the offset turned into the robot frame, R(-yaw) @ (ox, oy)
         x = d * np.cos(bearing) + np.cos(yaw) * ox + np.sin(yaw) * oy
         y = d * np.sin(bearing) - np.sin(yaw) * ox + np.cos(yaw) * oy

@@ -102,7 +102,8 @@ def jittered_targets(target: np.ndarray, pose: np.ndarray, spans: list, offsets:
     to a point that is not a training target. Within `TARGET_JITTER_FULL_AT` of the target the offset
     shrinks in proportion to the distance, so the bearing is never off by more than asin(radius / 3 m):
     a whole offset near the target makes its bearing say nothing while the labels still turn to the real
-    one, and a fit with it (0.6 m, whole everywhere) collapsed to a constant turn command by round 4."""
+    one (with 0.6 m whole everywhere, seed 21's fit loss still rose at round 6, 0.88, its turn command
+    constant; shrinking, it fell to 0.50 by then)."""
     out, row = target.copy(), 0
     for j, a, b in spans:
         rows = slice(row, row + b - a)

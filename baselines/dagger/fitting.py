@@ -1,6 +1,6 @@
 """Behaviour cloning of the DAgger student on the pooled, expert-labelled episodes: batches of whole
-episodes in truncated-backprop windows, the mirror, camera-jitter and target-jitter augmentations, a weight average
-and an auxiliary scan head. `train.py` (the loop) and `refit.py` (a fresh fit on a finished pool) call `fit`; nothing
+episodes in truncated-backprop windows, the mirror, camera-jitter and target-jitter augmentations, a
+weight average and an auxiliary scan head. `train.py` (the loop) and `refit.py` (a fresh fit on a finished pool) call `fit`; nothing
 here collects, validates or saves.
 
 `cfg` below is a `train.DaggerConfig` (or anything with its fitting fields: `epochs_per_round`,

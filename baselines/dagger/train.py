@@ -55,8 +55,8 @@ from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAM
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
-RELABELLED_KEYS = ("target", "prev_reward", "label")
-MAX_TARGET_JITTER = 1.2  # m: the episodes file's spacing between any two targets of any split  # what another target changes in a recorded path
+RELABELLED_KEYS = ("target", "prev_reward", "label")  # what another target changes in a recorded path
+MAX_TARGET_JITTER = 1.2  # m: the episodes file's spacing between any two targets of any split
 
 
 @dataclass

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
+from factorynav.tasks.observations import target_polar
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
@@ -104,19 +105,12 @@ def jittered_targets(target: np.ndarray, pose: np.ndarray, spans: list, offsets:
     a whole offset near the target makes its bearing say nothing while the labels still turn to the real
     one (with 0.6 m whole everywhere, seed 21's fit loss still rose at round 6, 0.88, its turn command
     constant; shrinking, it fell to 0.50 by then)."""
-    out, row = target.copy(), 0
-    for j, a, b in spans:
-        rows = slice(row, row + b - a)
-        yaw = pose[rows, 2].astype(np.float64)
-        d, bearing = target[rows, 0].astype(np.float64), target[rows, 1].astype(np.float64)
-        shrink = np.minimum(1.0, d / TARGET_JITTER_FULL_AT)
-        ox, oy = offsets[j, 0] * shrink, offsets[j, 1] * shrink
-        # the offset turned into the robot frame, R(-yaw) @ (ox, oy)
-        x = d * np.cos(bearing) + np.cos(yaw) * ox + np.sin(yaw) * oy
-        y = d * np.sin(bearing) - np.sin(yaw) * ox + np.cos(yaw) * oy
-        out[rows, 0], out[rows, 1] = np.hypot(x, y), np.arctan2(y, x)
-        row += b - a
-    return out
+    per_row = np.repeat(offsets[[j for j, _, _ in spans]], [b - a for _, a, b in spans], axis=0)
+    pose, d, bearing = pose.astype(np.float64), target[:, 0].astype(np.float64), target[:, 1].astype(np.float64)
+    heading = pose[:, 2] + bearing
+    goal = pose[:, :2] + d[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)  # the real target, world frame
+    moved = goal + per_row * np.minimum(1.0, d / TARGET_JITTER_FULL_AT)[:, None]
+    return target_polar(np, pose, moved).astype(target.dtype)
 
 
 def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[tuple] | None = None,

@@ -24,16 +24,26 @@ CAMERA_FORWARD = 0.2  # metres ahead of the base's centre
 DT = 1.0 / CONTROL_FREQ
 
 
-def _camera_geometry():
-    """Per depth column: tan of the bearing; per depth row: the depth the floor would have."""
+def camera_geometry() -> tuple[np.ndarray, np.ndarray]:
+    """Per depth column the tangent of its bearing (left positive), per depth row the tangent of its
+    angle below the horizon (each depth pixel is the nearest of a 2x2 block: the lower RGB row's)."""
     h, w = RGB_SHAPE[:2]
     f = (h / 2) / math.tan(CAMERA_FOVY / 2)  # square pixels
-    # each depth pixel is the nearest of a 2x2 block: its floor is the lower RGB row's floor
     rows = (np.arange(1, h, 2) + 0.5 - h / 2) / f
     cols = -((np.arange(0, w, 2) + 1.0) - w / 2) / f
+    return cols, rows
+
+
+def floor_depth(tan_rows: np.ndarray) -> np.ndarray:
+    """Per depth row, the depth the floor would have (infinite at and above the horizon)."""
     with np.errstate(divide="ignore"):
-        floor = np.where(rows > 1e-6, CAMERA_HEIGHT / rows, np.inf)
-    return cols, floor
+        return np.where(tan_rows > 1e-6, CAMERA_HEIGHT / tan_rows, np.inf)
+
+
+def odometry_step(pose: np.ndarray, v: float, w: float) -> np.ndarray:
+    """The pose (x, y, yaw) one control step later under the command (v, w), midpoint heading."""
+    x, y, th = pose
+    return np.array([x + v * DT * math.cos(th + w * DT / 2), y + v * DT * math.sin(th + w * DT / 2), th + w * DT])
 
 
 @register_agent("reactive")
@@ -47,7 +57,8 @@ class ReactiveAgent(Agent):
         self.clearance = robot_radius + margin
         self.memory_steps = memory_steps
         self.horizon = int(round(horizon_s / DT))
-        self.tan_cols, self.floor = _camera_geometry()
+        self.tan_cols, tan_rows = camera_geometry()
+        self.floor = floor_depth(tan_rows)
         vs = np.array([0.0, 0.2, 0.4, 0.6, 0.8, 1.0]) * ACTION_HIGH[0]
         ws = np.linspace(-ACTION_HIGH[1], ACTION_HIGH[1], 11)
         self.cands = np.array([(v, w) for v in vs for w in ws], dtype=np.float64)
@@ -77,11 +88,6 @@ class ReactiveAgent(Agent):
         self._follow_side = 0.0
         self._follow_steps = 0
 
-    def _integrate(self, v: float, w: float) -> None:
-        x, y, th = self._pose
-        self._pose = np.array([x + v * DT * math.cos(th + w * DT / 2), y + v * DT * math.sin(th + w * DT / 2),
-                               th + w * DT])
-
     def _obstacle_points(self, depth: np.ndarray) -> np.ndarray:
         """The nearest obstacle point (x fwd, y left) of each depth column, in the robot frame."""
         d = depth[..., 0]
@@ -93,7 +99,7 @@ class ReactiveAgent(Agent):
 
     def act(self, observation, privileged=None):
         v_prev, w_prev = (float(x) for x in observation["prev_velocity"])
-        self._integrate(v_prev, w_prev)
+        self._pose = odometry_step(self._pose, v_prev, w_prev)
         x, y, th = self._pose
         c, s = math.cos(th), math.sin(th)
         local = self._obstacle_points(observation["depth"])

@@ -40,6 +40,21 @@ def floor_depth(tan_rows: np.ndarray) -> np.ndarray:
         return np.where(tan_rows > 1e-6, CAMERA_HEIGHT / tan_rows, np.inf)
 
 
+def robot_to_odometry(pose, local: np.ndarray) -> np.ndarray:
+    """(P, 2) points from the robot frame at `pose` (x, y, yaw) into the odometry frame."""
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    return np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
+
+
+def odometry_to_robot(pose, points: np.ndarray) -> np.ndarray:
+    """(P, 2) points from the odometry frame into the robot frame at `pose`."""
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    dx, dy = points[:, 0] - x, points[:, 1] - y
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], 1)
+
+
 def odometry_step(pose: np.ndarray, v: float, w: float) -> np.ndarray:
     """The pose (x, y, yaw) one control step later under the command (v, w), midpoint heading."""
     x, y, th = pose
@@ -100,17 +115,12 @@ class ReactiveAgent(Agent):
     def act(self, observation, privileged=None):
         v_prev, w_prev = (float(x) for x in observation["prev_velocity"])
         self._pose = odometry_step(self._pose, v_prev, w_prev)
-        x, y, th = self._pose
-        c, s = math.cos(th), math.sin(th)
-        local = self._obstacle_points(observation["depth"])
-        world = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
+        world = robot_to_odometry(self._pose, self._obstacle_points(observation["depth"]))
         self._memory = (self._memory + [world])[-self.memory_steps:]
         pts_w = np.concatenate(self._memory) if self._memory else np.zeros((0, 2))
         if len(pts_w):  # one point per 5 cm cell is enough
             pts_w = np.unique(np.round(pts_w / 0.05), axis=0) * 0.05
-        # memory back into the current robot frame
-        dx, dy = pts_w[:, 0] - x, pts_w[:, 1] - y
-        pts = np.stack([c * dx + s * dy, -s * dx + c * dy], 1)
+        pts = odometry_to_robot(self._pose, pts_w)
         pts = pts[(np.abs(pts[:, 0]) < 3.0) & (np.abs(pts[:, 1]) < 3.0)]
 
         dist, bearing = float(observation["target"][0]), float(observation["target"][1])

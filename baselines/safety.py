@@ -29,7 +29,8 @@ import math
 
 import numpy as np
 
-from factorynav.baselines.reactive import CAMERA_FORWARD, CAMERA_HEIGHT, DT, camera_geometry, odometry_step
+from factorynav.baselines.reactive import (CAMERA_FORWARD, CAMERA_HEIGHT, DT, camera_geometry, odometry_step,
+                                          odometry_to_robot, robot_to_odometry)
 from factorynav.benchmark.agents import Agent, AgentError, build_agent, register_agent
 from factorynav.tasks.robot import ACTION_HIGH
 
@@ -66,14 +67,10 @@ class DepthObstacleMemory:
         """Advance the odometry by V(t-1), add this frame's points; the remembered points, robot frame."""
         v, w = (float(u) for u in observation["prev_velocity"])
         self.pose = odometry_step(self.pose, v, w)
-        x, y, th = self.pose
-        c, s = math.cos(th), math.sin(th)
-        local = self.seen(observation["depth"])
-        world = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
+        world = robot_to_odometry(self.pose, self.seen(observation["depth"]))
         pts = np.unique(np.round(np.concatenate([self.points, world]) / POINT_CELL), axis=0) * POINT_CELL
-        self.points = pts[np.hypot(pts[:, 0] - x, pts[:, 1] - y) < self.keep_within]
-        dx, dy = self.points[:, 0] - x, self.points[:, 1] - y
-        return np.stack([c * dx + s * dy, -s * dx + c * dy], 1)
+        self.points = pts[np.hypot(pts[:, 0] - self.pose[0], pts[:, 1] - self.pose[1]) < self.keep_within]
+        return odometry_to_robot(self.pose, self.points)
 
 
 def _sweep(v: np.ndarray, w: np.ndarray, steps: int) -> np.ndarray:

@@ -11,7 +11,7 @@ The wrapped agent drives; each step the layer
    72-degree view by then, and that is where the DAgger students collide;
 2. drops the points around the target (its cube is visual only: arriving means driving into it);
 3. rolls the command out `horizon` control steps and, if the base's circle would come closer than
-   `robot_radius + margin` to a point (and closer than it is now), replaces it by the nearest safe
+   `robot_radius + margin` to a point (to one already that near: closer than it is now), replaces it by the nearest safe
    command on a grid of slower speeds and other turns, or by turning on the spot, which is always safe
    for the round base;
 4. when it has stopped the agent `stall_steps` times in a row, escapes: turns on the spot by the
@@ -86,12 +86,16 @@ class SafetyShield:
     def __init__(self, robot_radius: float = 0.22, margin: float = 0.06, horizon: int = 3, turn_weight: float = 0.1):
         self.clearance, self.horizon, self.turn_weight = robot_radius + margin, horizon, turn_weight
 
+    def _bound(self, points: np.ndarray) -> np.ndarray:
+        """(P,) how near each point may come: the clearance, or a little less than now if nearer already."""
+        return np.minimum(self.clearance, np.hypot(points[:, 0], points[:, 1]) - 0.005)
+
     def safe(self, points: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Per command: does its sweep keep `clearance` from every point (from one already nearer: not
         come any closer, so the base may drive on past what it is beside)?"""
         if not len(points):
             return np.ones(len(v), bool)
-        bound = np.minimum(self.clearance, np.hypot(points[:, 0], points[:, 1]) - 0.005)  # (P,)
+        bound = self._bound(points)
         sweep = _sweep(v, w, self.horizon)  # (K, T, 2)
         d2 = ((sweep[:, :, None, :] - points[None, None]) ** 2).sum(-1)  # (K, T, P)
         return (d2 >= bound ** 2).all(axis=(1, 2))
@@ -101,7 +105,7 @@ class SafetyShield:
         of two equal turns the one towards `prefer`; a half turn if no heading is free."""
         if not len(points):
             return 0.0
-        bound = np.minimum(self.clearance, np.hypot(points[:, 0], points[:, 1]) - 0.005)
+        bound = self._bound(points)
         side = 1.0 if prefer >= 0 else -1.0
         for turn in np.radians(np.arange(0, 181, 15)):
             for phi in (side * turn, -side * turn):

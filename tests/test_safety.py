@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from factorynav.baselines.reactive import CAMERA_FORWARD, CAMERA_HEIGHT, camera_geometry, odometry_step
+from factorynav.baselines.reactive import CAMERA_FORWARD, CAMERA_HEIGHT, camera_geometry, floor_depth, odometry_step
 from factorynav.baselines.safety import DepthObstacleMemory, SafetyShield, ShieldedAgent
 from factorynav.benchmark.agents import Agent, AgentError
 from factorynav.tasks.observations import DEPTH_RANGE_M
@@ -18,9 +18,7 @@ TAN_COLS, TAN_ROWS = camera_geometry()
 def _depth(z_by_column=None, bottom=0.0, top=1.0) -> np.ndarray:
     """A depth image of an empty floor, with, in the columns given a depth, a surface spanning the
     heights [bottom, top] at that depth."""
-    with np.errstate(divide="ignore"):
-        floor = np.where(TAN_ROWS > 1e-6, CAMERA_HEIGHT / TAN_ROWS, DEPTH_RANGE_M)
-    d = np.tile(np.minimum(floor, DEPTH_RANGE_M)[:, None], (1, len(TAN_COLS)))
+    d = np.tile(np.minimum(floor_depth(TAN_ROWS), DEPTH_RANGE_M)[:, None], (1, len(TAN_COLS)))
     for col, z in (z_by_column or {}).items():
         height = CAMERA_HEIGHT - z * TAN_ROWS
         hit = (height >= bottom) & (height <= top) & (z < d[:, col])

@@ -220,18 +220,27 @@ def _walls() -> tuple[Wall, ...]:
     return tuple(walls)
 
 
-def prop_footprint(kind: str, x: float, y: float, yaw: float) -> list[np.ndarray]:
-    """World-frame 2-D convex footprints (one (N, 2) array per blocking part) of a placed prop."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    rot = np.array([[c, -s], [s, c]])
-    out = []
+@lru_cache(maxsize=None)
+def _blocking_outlines(kind: str) -> tuple[np.ndarray, ...]:
+    """The prop's parts below the robot's height, as their vertices' (x, y) in the prop's frame.
+    Cached: the placement loop asks for them about a thousand times and building the meshes is
+    most of the plan's cost."""
+    outlines = []
     for part in prop_lib.prop_parts(kind):
         z0, _ = part.z_range
         if z0 >= ROBOT_HEIGHT:
             continue  # table tops, tree crowns: the robot passes beneath them
-        xy = part.mesh.vertices[:, :2] @ rot.T + (x, y)
-        out.append(xy)
-    return out
+        xy = np.array(part.mesh.vertices[:, :2])
+        xy.flags.writeable = False
+        outlines.append(xy)
+    return tuple(outlines)
+
+
+def prop_footprint(kind: str, x: float, y: float, yaw: float) -> list[np.ndarray]:
+    """World-frame 2-D convex footprints (one (N, 2) array per blocking part) of a placed prop."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])
+    return [xy @ rot.T + (x, y) for xy in _blocking_outlines(kind)]
 
 
 def _place_props(seed: int, walls: tuple[Wall, ...]) -> tuple[PlacedProp, ...]:
@@ -257,10 +266,10 @@ def _place_props(seed: int, walls: tuple[Wall, ...]) -> tuple[PlacedProp, ...]:
                 x = float(rng.uniform(x0 + 0.5, x1 - 0.5))
                 y = float(rng.uniform(y0 + 0.5, y1 - 0.5))
                 polys = prop_footprint(rule.kind, x, y, yaw)
-                footprint = rasterize_polygons(grid, polys)
                 padded = rasterize_polygons(grid, polys, buffer=rule.gap)
                 if (padded & (occupied | keep_clear)).any():
-                    continue
+                    continue  # most draws end here, before the footprint itself is rasterised
+                footprint = rasterize_polygons(grid, polys)
                 if not footprint.any():
                     continue
                 # keep the region's free space in one piece for the robot

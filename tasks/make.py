@@ -111,8 +111,10 @@ def make_env(task_id: str, split: str = "train", max_episode_steps: int | None =
     if not isinstance(normalized_actions, bool):
         raise ValueError(f"normalized_actions must be True or False, got {normalized_actions!r}")
     if normalized_actions:
-        return gym.wrappers.RescaleAction(make_env(task_id, split, max_episode_steps, **kwargs),
-                                          min_action=-1.0, max_action=1.0)
+        env = make_env(task_id, split, max_episode_steps, **kwargs)
+        # float32 bounds: Python floats would make float64 ones that gymnasium casts with a warning
+        unit = np.ones(env.action_space.shape, np.float32)
+        return gym.wrappers.RescaleAction(env, min_action=-unit, max_action=unit)
     for reserved in ("num_envs", "sim_backend"):
         if reserved in kwargs:
             raise ValueError(f"make_env makes one CPU env; {reserved!r} is not accepted here "

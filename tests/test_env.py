@@ -294,9 +294,12 @@ def test_target_cube_marks_the_target_in_the_split_colour(make_shared_env):
 
 
 def test_normalized_actions_map_onto_the_physical_range():
-    env = T.make_env("FactoryNav-Region1-v0", normalized_actions=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the space is float32 from the start, not cast with a warning
+        env = T.make_env("FactoryNav-Region1-v0", normalized_actions=True)
     try:
         assert np.allclose(env.action_space.low, -1) and np.allclose(env.action_space.high, 1)
+        assert env.action_space.dtype == np.float32
         env.reset(seed=0)
         obs, *_ = env.step(np.array([-1.0, 1.0], np.float32))
         assert np.allclose(obs["prev_velocity"], [0.0, 1.5], atol=1e-5)  # stand still, turn left at full rate

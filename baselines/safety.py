@@ -5,7 +5,7 @@
 
 The wrapped agent drives; each step the layer
 1. turns the depth image into obstacle points (every pixel whose height above the floor lies between
-   `FLOOR_TOLERANCE` and `ROBOT_TOP`, so neither the floor nor what the robot passes under counts),
+   `depth_memory.FLOOR_TOLERANCE` and `ROBOT_TOP`, so neither the floor nor what the robot passes under counts),
    and keeps them in an odometry frame integrated from V(t-1) for as long as they lie within
    `keep_within` metres, however long ago they were seen: the corner the robot rounds has left the
    72-degree view by then, and that is where the DAgger students collide;
@@ -29,48 +29,15 @@ import math
 
 import numpy as np
 
-from factorynav.baselines.reactive import (CAMERA_FORWARD, CAMERA_HEIGHT, DT, camera_geometry, odometry_step,
-                                          odometry_to_robot, robot_to_odometry)
+from factorynav.baselines.depth_memory import DepthObstacleMemory
+from factorynav.baselines.reactive import DT
 from factorynav.benchmark.agents import Agent, AgentError, build_agent, register_agent
 from factorynav.tasks.robot import ACTION_HIGH
 
-FLOOR_TOLERANCE = 0.04  # m: lower than this above the floor reads as floor
-ROBOT_TOP = 0.45  # m: the base is 0.38 m tall; higher than this it passes under
-POINT_CELL = 0.04  # m: one remembered point per cell of this size
 TARGET_CUBE_CLEARANCE = 0.45  # m: the 0.4 m target cube's corners lie within 0.29 m of its centre
 SPEED_SCALES = (1.0, 0.75, 0.5, 0.25, 0.0)  # of the agent's own speed, for a replacement command
 TURN_OFFSETS = np.linspace(-ACTION_HIGH[1], ACTION_HIGH[1], 13)  # added to the agent's own turn
 ESCAPE_SPEED = 0.5  # m/s, straight ahead after an escape's turn
-
-
-class DepthObstacleMemory:
-    """Obstacle points seen by the depth camera, in an odometry frame, kept while they are near."""
-
-    def __init__(self, keep_within: float = 3.0, view_range: float = 4.0):
-        self.keep_within, self.view_range = keep_within, view_range
-        self.tan_cols, self.tan_rows = camera_geometry()
-        self.reset()
-
-    def reset(self) -> None:
-        self.pose = np.zeros(3)
-        self.points = np.zeros((0, 2))
-
-    def seen(self, depth: np.ndarray) -> np.ndarray:
-        """(P, 2) obstacle points (x forward, y left) of one depth image, in the robot frame."""
-        d = np.asarray(depth, dtype=np.float64)[..., 0]
-        height = CAMERA_HEIGHT - d * self.tan_rows[:, None]
-        rows, cols = np.nonzero((height > FLOOR_TOLERANCE) & (height < ROBOT_TOP) & (d < self.view_range))
-        z = d[rows, cols]
-        return np.stack([z + CAMERA_FORWARD, z * self.tan_cols[cols]], 1)
-
-    def update(self, observation: dict) -> np.ndarray:
-        """Advance the odometry by V(t-1), add this frame's points; the remembered points, robot frame."""
-        v, w = (float(u) for u in observation["prev_velocity"])
-        self.pose = odometry_step(self.pose, v, w)
-        world = robot_to_odometry(self.pose, self.seen(observation["depth"]))
-        pts = np.unique(np.round(np.concatenate([self.points, world]) / POINT_CELL), axis=0) * POINT_CELL
-        self.points = pts[np.hypot(pts[:, 0] - self.pose[0], pts[:, 1] - self.pose[1]) < self.keep_within]
-        return odometry_to_robot(self.pose, self.points)
 
 
 def _sweep(v: np.ndarray, w: np.ndarray, steps: int) -> np.ndarray:

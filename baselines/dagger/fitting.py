@@ -14,7 +14,7 @@ import copy
 import numpy as np
 import torch
 
-from factorynav.baselines.lstm_ppo.model import LocalRegionNet, preprocess
+from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, LocalRegionNet, preprocess
 from factorynav.tasks.observations import target_polar
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
@@ -129,7 +129,7 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[t
         t1 = min(length, t0 + window)
         # only real steps go through the CNNs; padding is zeros in front of the LSTM
         spans = [(j, t0, min(t1, len(e["label"]))) for j, e in enumerate(batch) if len(e["label"]) > t0]
-        obs = {k: gather(batch, spans, k) for k in OBS_KEYS}
+        obs = {k: gather(batch, spans, k) for k in (*OBS_KEYS, MEMORY_KEY) if k in batch[0]}
         if jitter is not None:
             obs["rgb"], obs["depth"] = jittered_frames(obs["rgb"], obs["depth"], spans, jitter)
         if offsets is not None:
@@ -155,8 +155,9 @@ def mirrored(episode: dict) -> dict:
                label=episode["label"] * flip)
     if "pose" in episode:  # the mirror image of the pose: the same x, y and heading negated
         out["pose"] = episode["pose"] * np.float32([1.0, -1.0, -1.0])
-    if "scan" in episode:  # beam i looks at angle 2*pi*i/N counter-clockwise; its mirror image is beam -i
-        out["scan"] = np.roll(episode["scan"][:, ::-1], 1, axis=1)
+    for scan in ("scan", MEMORY_KEY):  # beam i looks at angle 2*pi*i/N counter-clockwise; its mirror image is beam -i
+        if scan in episode:
+            out[scan] = np.roll(episode[scan][:, ::-1], 1, axis=1)
     return out
 
 

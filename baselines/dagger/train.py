@@ -52,6 +52,7 @@ import torch
 
 from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAMS, ScanAuxiliary, WeightAverage,
                                                  disagreement, fit)
+from factorynav.baselines.depth_memory import MemoryScan, memory_for
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
@@ -79,6 +80,7 @@ class DaggerConfig:
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
     aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
     aux_scan_range: float = 3.0  # m: the scan's reach; farther reads as this far
+    memory_beams: int = 0  # > 0: the student also reads an N-beam scan of remembered depth points (`NetConfig.memory_beams`)
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
     expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
@@ -99,6 +101,10 @@ class DaggerConfig:
     run_dir: str = "runs/dagger"
     wandb_mode: str = "offline"
     net: NetConfig = field(default_factory=NetConfig)
+
+    def __post_init__(self):  # one option on the command line, the network's shape in every checkpoint
+        if self.memory_beams != self.net.memory_beams:
+            self.net = dataclasses.replace(self.net, memory_beams=self.memory_beams)
 
     def beta(self, round_index: int) -> float:
         if round_index == 0:
@@ -146,7 +152,9 @@ def _collect_episode(job: dict) -> dict:
     obs, info = env.reset(seed=job["seed"], options={"episode_index": job["index"]})
     target = base.current_episodes[0]["target"]
     state = net.initial_state(1) if net is not None else None
-    steps: dict[str, list] = {k: [] for k in (*OBS_KEYS, "label")}
+    memory = memory_for(_W["net"])
+    keys = (*OBS_KEYS, MemoryScan.KEY) if memory is not None else OBS_KEYS
+    steps: dict[str, list] = {k: [] for k in (*keys, "label")}
     poses = []
     student_steps = 0
     while True:
@@ -154,6 +162,8 @@ def _collect_episode(job: dict) -> dict:
         poses.append((x, y, yaw))
         label = expert.action(x, y, yaw, target)
         action = label
+        if memory is not None:  # every step, whoever drives: the pool fits on it
+            obs = memory.add_to(obs)
         if net is not None:
             with acting_step():
                 feat, state = net.unroll(preprocess({k: np.asarray(v)[None, None] for k, v in obs.items()}),
@@ -164,7 +174,7 @@ def _collect_episode(job: dict) -> dict:
         if job.get("noise", 0.0) > 0:  # drive off the path a little: the labels teach the way back
             action = np.clip(action + rng.normal(0.0, job["noise"], 2) * HALF_RANGE, ACTION_LOW, ACTION_HIGH)
             action = action.astype(np.float32)
-        for k in OBS_KEYS:
+        for k in keys:
             steps[k].append(np.asarray(obs[k]))
         steps["label"].append(label)
         obs, _, terminated, truncated, info = env.step(action)

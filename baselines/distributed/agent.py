@@ -31,6 +31,7 @@ import torch
 
 from factorynav import shipped
 from factorynav.baselines.distributed.channel_graph import ChannelGraph
+from factorynav.baselines.depth_memory import memory_for
 from factorynav.baselines.lstm_ppo.agent import MODELS_DIR, load_network, policy_action
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, as_numpy_action, preprocess
 from factorynav.benchmark.agents import Agent, AgentError, Localization, register_agent
@@ -49,8 +50,11 @@ class RegionPolicy:
 
     def reset(self) -> None:
         self._state = self.net.initial_state(1)
+        self._memory = memory_for(self.net)  # a leg starts with an empty memory, like its LSTM state
 
     def act(self, obs: dict) -> np.ndarray:
+        if self._memory is not None:
+            obs = self._memory.add_to(obs)
         x = preprocess({k: np.asarray(v)[None, None] for k, v in obs.items()})
         with torch.no_grad():
             feat, self._state = self.net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._state)

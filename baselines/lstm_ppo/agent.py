@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 
 from factorynav import shipped
+from factorynav.baselines.depth_memory import memory_for
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, as_numpy_action, preprocess
 from factorynav.benchmark.agents import Agent, AgentError, register_agent
 
@@ -96,6 +97,7 @@ class LSTMPPOAgent(Agent):
     def reset(self, seed=None):
         self._require_model()
         self._state = self.net.initial_state(1)
+        self._memory = memory_for(self.net)
         self._rng = torch.Generator().manual_seed(0 if seed is None else int(seed))
 
     def _require_model(self):
@@ -104,6 +106,8 @@ class LSTMPPOAgent(Agent):
 
     def act(self, observation, privileged=None):
         self._require_model()
+        if self._memory is not None:
+            observation = self._memory.add_to(observation)
         x = preprocess({k: v[None, None] for k, v in observation.items()})
         with torch.no_grad():
             feat, self._state = self.net.unroll(x, torch.zeros(1, 1, dtype=torch.bool), self._state)
@@ -146,6 +150,10 @@ class LSTMEnsembleAgent(Agent):
 
     def _load(self, paths, combine: str) -> None:
         loaded = [load_network(p) for p in paths]
+        with_memory = [p for p, (net, _) in zip(paths, loaded) if net.cfg.memory_beams]
+        if with_memory:
+            raise AgentError(f"an ensemble drives Fig. 1 networks; {with_memory} read a memory scan (memory_beams), "
+                             "which the ensemble does not compute: evaluate each on its own")
         self.nets = [net for net, _ in loaded]
         self.combine = combine
         # The mean keeps the hash it always had; another rule is part of what drove.

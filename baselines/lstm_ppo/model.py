@@ -3,6 +3,8 @@
     RGB 3x48x64   -> conv 5x5/2 (16) -> conv 3x3/2 (32) -> conv 3x3/2 (32) -> fc 128
     depth 1x24x32 -> conv 3x3/2 (16) -> conv 3x3/2 (32)                    -> fc 64
     [128 | 64 | target (d/10, sin b, cos b) | V(t-1) scaled | R(t-1)/10] -> 2-layer LSTM(128)
+    (with `memory_beams` N > 0, beyond Fig. 1: also the N-beam scan of remembered depth points,
+    `depth_memory.MemoryScan`, which whoever drives the network adds to each observation)
     -> Gaussian policy over (linear, angular) velocity (tanh-squashed mean, learned log-std)
     -> value
 
@@ -23,6 +25,7 @@ from factorynav.tasks.nav_env import DEPTH_RANGE_M
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 VECTOR_DIM = 6
+MEMORY_KEY = "memory_scan"  # `depth_memory.MemoryScan.KEY`: the observation key of a memory input
 
 
 @dataclass(frozen=True)
@@ -35,10 +38,16 @@ class NetConfig:
     # "physical": one std per action in m/s and rad/s (the shipped models); "normalised": per-action
     # std in units of half the action range, so one value means the same spread for speed and turn
     std_units: str = "physical"
+    # 0: Fig. 1's inputs only. N > 0: the LSTM also reads an N-beam scan of what the depth camera saw
+    # (`depth_memory.MemoryScan`, observation-derived, kept in odometry), for the corners out of view
+    memory_beams: int = 0
 
     def __post_init__(self):
         if self.std_units not in ("physical", "normalised"):
             raise ValueError(f"std_units must be 'physical' or 'normalised', got {self.std_units!r}")
+        if isinstance(self.memory_beams, bool) or not isinstance(self.memory_beams, int) or not (
+                self.memory_beams == 0 or 4 <= self.memory_beams <= 360):
+            raise ValueError(f"memory_beams must be 0 (no memory input) or a whole number in [4, 360], got {self.memory_beams!r}")
 
 
 def scale_frames(rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -54,7 +63,10 @@ def preprocess(obs: dict, device=None) -> dict:
     high = torch.as_tensor(ACTION_HIGH, device=rgb.device)
     vec = torch.cat([torch.stack([dist / 10.0, torch.sin(bearing), torch.cos(bearing)], -1),
                      t["prev_velocity"].float() / high, (t["prev_reward"].float() / 10.0).clamp(-1.5, 1.5)], -1)
-    return {"rgb": rgb, "depth": depth, "vec": vec}
+    x = {"rgb": rgb, "depth": depth, "vec": vec}
+    if MEMORY_KEY in t:  # already in [0, 1] of the scan's reach
+        x["memory"] = t[MEMORY_KEY].float()
+    return x
 
 
 RGB_CNN_FEATURES, DEPTH_CNN_FEATURES = 32 * 4 * 6, 32 * 5 * 7  # flattened outputs for 48x64 RGB, 24x32 depth
@@ -76,7 +88,8 @@ class LocalRegionNet(nn.Module):
         self.cfg = cfg
         self.rgb = nn.Sequential(*rgb_cnn_layers(), nn.Linear(RGB_CNN_FEATURES, cfg.rgb_embed), nn.ReLU())
         self.depth = nn.Sequential(*depth_cnn_layers(), nn.Linear(DEPTH_CNN_FEATURES, cfg.depth_embed), nn.ReLU())
-        self.lstm = nn.LSTM(cfg.rgb_embed + cfg.depth_embed + VECTOR_DIM, cfg.lstm_hidden, cfg.lstm_layers)
+        self.lstm = nn.LSTM(cfg.rgb_embed + cfg.depth_embed + VECTOR_DIM + cfg.memory_beams, cfg.lstm_hidden,
+                            cfg.lstm_layers)
         self.mean = nn.Linear(cfg.lstm_hidden, 2)
         self.value = nn.Linear(cfg.lstm_hidden, 1)
         self.log_std = nn.Parameter(torch.full((2,), cfg.init_log_std))
@@ -95,7 +108,13 @@ class LocalRegionNet(nn.Module):
         lead = x["vec"].shape[:-1]
         rgb = self.rgb(x["rgb"].reshape(-1, *x["rgb"].shape[-3:]))
         depth = self.depth(x["depth"].reshape(-1, *x["depth"].shape[-3:]))
-        return torch.cat([rgb, depth, x["vec"].reshape(-1, VECTOR_DIM)], -1).reshape(*lead, -1)
+        parts = [rgb, depth, x["vec"].reshape(-1, VECTOR_DIM)]
+        if self.cfg.memory_beams:
+            if "memory" not in x:
+                raise ValueError(f"this network reads a {self.cfg.memory_beams}-beam memory scan: its observations need "
+                                 f"'{MEMORY_KEY}' (added by depth_memory.MemoryScan); these have {sorted(x)}")
+            parts.append(x["memory"].reshape(-1, self.cfg.memory_beams))
+        return torch.cat(parts, -1).reshape(*lead, -1)
 
     def unroll(self, x: dict, episode_start: torch.Tensor, state):
         """Run T steps for B envs. `episode_start` (T, B) zeroes the state before that step.

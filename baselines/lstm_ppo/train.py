@@ -343,6 +343,10 @@ def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
               + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:
         init = load_checkpoint(cfg.init_from)
+        if init["config"]["net"].get("memory_beams", 0):
+            raise ValueError(f"--init-from {cfg.init_from} reads a memory scan (memory_beams "
+                             f"{init['config']['net']['memory_beams']}), which PPO's vector envs do not compute; "
+                             "PPO trains and fine-tunes Fig. 1 networks only")
         if NetConfig(**init["config"]["net"]) != cfg.net:
             raise ValueError(f"--init-from {cfg.init_from} has network {init['config']['net']}, "
                              f"this run {dataclasses.asdict(cfg.net)}")
@@ -360,6 +364,9 @@ def train(cfg: TrainConfig) -> dict:
     from factorynav.tasks import episodes as episode_data
     from factorynav.tasks import make_env, make_vec_env
 
+    if cfg.net.memory_beams:
+        raise ValueError(f"memory_beams {cfg.net.memory_beams}: PPO's vector envs carry no memory scan; "
+                         "PPO trains Fig. 1 networks (memory_beams 0), DAgger (--memory-beams) the others")
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     # One thread: with more, any other busy process (a worker env, a second training run) makes
@@ -532,11 +539,13 @@ def parse_config(argv=None) -> TrainConfig:
         kind = hints.get(f.name) or (str if default is None else _flag if isinstance(default, bool) else type(default))
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
     for f in dataclasses.fields(NetConfig):  # the network's options as --net-<name>
+        if f.name == "memory_beams":  # the vector envs' observations carry no memory scan
+            continue
         p.add_argument("--net-" + f.name.replace("_", "-"), dest="net_" + f.name, type=type(f.default),
                        default=f.default, metavar=type(f.default).__name__.upper())
     args = vars(p.parse_args(argv))
     try:
-        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in dataclasses.fields(NetConfig)})
+        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in dataclasses.fields(NetConfig) if f.name != "memory_beams"})
     except ValueError as e:
         p.error(str(e))
     return TrainConfig(**args, net=net)

@@ -4,6 +4,7 @@ it, the agents that compute it, and a DAgger pool that records it."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -118,3 +119,27 @@ def test_dagger_option_sets_the_network_and_the_mirror_flips_the_scan():
                                   dataclasses.replace(cfg, batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1),
                                   np.random.default_rng(1)))
     assert losses[0] == losses[1] != losses[2]
+
+
+def test_tiny_memory_run_records_the_scan_and_ships_to_its_own_agent(tmp_path):
+    from factorynav.baselines.dagger.agent import DAGGER_MODELS_DIR, LSTMDaggerMemoryAgent
+
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=3, episodes_per_round=2,
+                              check_episodes=1, validation_episodes=1, min_rounds=0, max_episode_steps=40,
+                              workers=1, memory_beams=16, run_dir=str(tmp_path / "run"), wandb_mode="disabled")
+    dagger.train(cfg)
+    pool = dagger._load_round(tmp_path / "run" / "data" / "round_01")
+    scan = np.concatenate([e[MEMORY_KEY] for e in pool])
+    assert scan.shape[1] == 16 and (scan <= 1).all() and (scan < 1).any()  # it saw something on its way
+    with pytest.raises(ValueError, match="memory_beams 16.*other kind"):
+        dagger.ship(tmp_path / "run", DAGGER_MODELS_DIR)
+    meta = dagger.ship(tmp_path / "run", tmp_path / "models")
+    assert meta["task"] == "FactoryNav-Region1-v0"
+    assert "memory input" in (tmp_path / "models" / "README.md").read_text()
+    agent = LSTMDaggerMemoryAgent(checkpoint=str(tmp_path / "models" / "region1.pt"))
+    assert agent.net.cfg.memory_beams == 16
+    plain = tmp_path / "models" / "region2"
+    plain.mkdir()
+    (plain / "meta.json").write_text(json.dumps({"task": "FactoryNav-Region2-v0"}))  # a Fig. 1 model's record
+    with pytest.raises(ValueError, match="other kind of network"):
+        dagger.ship(tmp_path / "run", tmp_path / "models")

@@ -68,11 +68,16 @@ class MemoryScan:
 
     KEY = MEMORY_KEY  # the observation key the network reads it under
 
+    KEEP_WITHIN = 3.0  # m: points are kept this long even for a shorter scan, so a corner seen from afar and
+    # passed out of view is still there when it comes within reach
+
     def __init__(self, beams: int, reach: float = 3.0):
         if isinstance(beams, bool) or not isinstance(beams, int) or beams < 4:
             raise ValueError(f"a memory scan needs a whole number of at least 4 beams, got {beams!r}")
-        self.beams, self.reach = beams, reach
-        self.memory = DepthObstacleMemory(keep_within=reach)
+        if not 0 < reach <= self.KEEP_WITHIN:
+            raise ValueError(f"a memory scan's reach must be in (0, {self.KEEP_WITHIN}] m, got {reach!r}")
+        self.beams, self.reach = beams, float(reach)
+        self.memory = DepthObstacleMemory(keep_within=self.KEEP_WITHIN)
 
     def reset(self) -> None:
         self.memory.reset()
@@ -88,4 +93,4 @@ class MemoryScan:
 def memory_for(net) -> MemoryScan | None:
     """The memory input a network (`LocalRegionNet`) reads, or None for Fig. 1's inputs alone."""
     beams = net.cfg.memory_beams
-    return MemoryScan(beams) if beams else None
+    return MemoryScan(beams, net.cfg.memory_reach) if beams else None

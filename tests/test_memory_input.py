@@ -55,6 +55,15 @@ def test_memory_scan_keeps_a_wall_after_it_has_left_the_view():
     assert scan[0] == 1.0
     memory.reset()
     assert (memory(_obs()) == 1.0).all()
+    # a short scan still remembers what it saw from beyond its reach: a wall seen 2 m ahead, then out of
+    # view, reads within reach once the robot has driven towards where it stood
+    near = MemoryScan(24, reach=1.0)
+    assert (near(_obs(wall_at=1.8)) == 1.0).all()  # 2 m from the base: beyond reach, but kept
+    for _ in range(10):  # drive 1.2 m straight at it, blind (the camera sees only floor)
+        scan = near(_obs(prev=(1.2, 0.0)))
+    assert scan[0] == pytest.approx(0.8, abs=0.03)
+    with pytest.raises(ValueError, match="reach"):
+        MemoryScan(24, reach=5.0)
     with pytest.raises(ValueError, match="at least 4 beams"):
         MemoryScan(2)
 
@@ -63,6 +72,9 @@ def test_network_shape_option_is_checked_and_a_missing_scan_is_named():
     for bad in (-1, 2, 1.5, True, 1000):
         with pytest.raises(ValueError, match="memory_beams"):
             NetConfig(memory_beams=bad)
+    for bad in (0.0, 10.0, "1", True):
+        with pytest.raises(ValueError, match="memory_reach"):
+            NetConfig(memory_beams=24, memory_reach=bad)
     net = LocalRegionNet(NetConfig(memory_beams=24))
     assert net.lstm.input_size == LocalRegionNet().lstm.input_size + 24
     x = preprocess({k: v[None, None] for k, v in _obs().items()})
@@ -98,8 +110,8 @@ def test_ppo_refuses_a_memory_network():
 
 
 def test_dagger_option_sets_the_network_and_the_mirror_flips_the_scan():
-    cfg = dagger.DaggerConfig(memory_beams=24)
-    assert cfg.net.memory_beams == 24
+    cfg = dagger.DaggerConfig(memory_beams=24, memory_reach=1.0)
+    assert (cfg.net.memory_beams, cfg.net.memory_reach) == (24, 1.0)
     assert dagger.config_from_dict(dataclasses.asdict(cfg)) == cfg
     rng = np.random.default_rng(0)
     n = 5

@@ -81,6 +81,7 @@ class DaggerConfig:
     aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
     aux_scan_range: float = 3.0  # m: the scan's reach; farther reads as this far
     memory_beams: int = 0  # > 0: the student also reads an N-beam scan of remembered depth points (`NetConfig.memory_beams`)
+    memory_reach: float = 3.0  # m: that scan's range (`NetConfig.memory_reach`)
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
     expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
@@ -103,8 +104,8 @@ class DaggerConfig:
     net: NetConfig = field(default_factory=NetConfig)
 
     def __post_init__(self):  # one option on the command line, the network's shape in every checkpoint
-        if self.memory_beams != self.net.memory_beams:
-            self.net = dataclasses.replace(self.net, memory_beams=self.memory_beams)
+        if (self.memory_beams, self.memory_reach) != (self.net.memory_beams, self.net.memory_reach):
+            self.net = dataclasses.replace(self.net, memory_beams=self.memory_beams, memory_reach=self.memory_reach)
 
     def beta(self, round_index: int) -> float:
         if round_index == 0:

@@ -41,6 +41,7 @@ class NetConfig:
     # 0: Fig. 1's inputs only. N > 0: the LSTM also reads an N-beam scan of what the depth camera saw
     # (`depth_memory.MemoryScan`, observation-derived, kept in odometry), for the corners out of view
     memory_beams: int = 0
+    memory_reach: float = 3.0  # m: the scan's range; farther (or nothing) reads as 1
 
     def __post_init__(self):
         if self.std_units not in ("physical", "normalised"):
@@ -48,6 +49,10 @@ class NetConfig:
         if isinstance(self.memory_beams, bool) or not isinstance(self.memory_beams, int) or not (
                 self.memory_beams == 0 or 4 <= self.memory_beams <= 360):
             raise ValueError(f"memory_beams must be 0 (no memory input) or a whole number in [4, 360], got {self.memory_beams!r}")
+        if isinstance(self.memory_reach, bool) or not isinstance(self.memory_reach, (int, float)) or not (
+                0.3 <= self.memory_reach <= 3.0):
+            raise ValueError(f"memory_reach must be a number of metres in [0.3, 3.0] (the memory keeps points within 3 m), "
+                             f"got {self.memory_reach!r}")
 
 
 def scale_frames(rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -539,13 +539,13 @@ def parse_config(argv=None) -> TrainConfig:
         kind = hints.get(f.name) or (str if default is None else _flag if isinstance(default, bool) else type(default))
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
     for f in dataclasses.fields(NetConfig):  # the network's options as --net-<name>
-        if f.name == "memory_beams":  # the vector envs' observations carry no memory scan
+        if f.name.startswith("memory_"):  # the vector envs' observations carry no memory scan
             continue
         p.add_argument("--net-" + f.name.replace("_", "-"), dest="net_" + f.name, type=type(f.default),
                        default=f.default, metavar=type(f.default).__name__.upper())
     args = vars(p.parse_args(argv))
     try:
-        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in dataclasses.fields(NetConfig) if f.name != "memory_beams"})
+        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in dataclasses.fields(NetConfig) if not f.name.startswith("memory_")})
     except ValueError as e:
         p.error(str(e))
     return TrainConfig(**args, net=net)

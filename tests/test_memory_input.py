@@ -133,8 +133,8 @@ def test_dagger_option_sets_the_network_and_the_mirror_flips_the_scan():
     assert losses[0] == losses[1] != losses[2]
 
 
-def test_tiny_memory_run_records_the_scan_and_ships_to_its_own_agent(tmp_path):
-    from factorynav.baselines.dagger.agent import DAGGER_MODELS_DIR, LSTMDaggerMemoryAgent
+def test_tiny_memory_run_records_the_scan_and_is_kept_out_of_the_fig1_models(tmp_path):
+    from factorynav.baselines.dagger.agent import DAGGER_MODELS_DIR, LSTMDaggerAgent
 
     cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=3, episodes_per_round=2,
                               check_episodes=1, validation_episodes=1, min_rounds=0, max_episode_steps=40,
@@ -143,12 +143,13 @@ def test_tiny_memory_run_records_the_scan_and_ships_to_its_own_agent(tmp_path):
     pool = dagger._load_round(tmp_path / "run" / "data" / "round_01")
     scan = np.concatenate([e[MEMORY_KEY] for e in pool])
     assert scan.shape[1] == 16 and (scan <= 1).all() and (scan < 1).any()  # it saw something on its way
-    with pytest.raises(ValueError, match="memory_beams 16.*other kind"):
-        dagger.ship(tmp_path / "run", DAGGER_MODELS_DIR)
+    with pytest.raises(ValueError, match="memory_beams 16.*not the Fig. 1 network"):
+        dagger.ship(tmp_path / "run")  # lstm_dagger's folder, the default
+    assert not (DAGGER_MODELS_DIR / "region1" / "meta.json").read_text().count("memory_beams")
     meta = dagger.ship(tmp_path / "run", tmp_path / "models")
     assert meta["task"] == "FactoryNav-Region1-v0"
     assert "memory input" in (tmp_path / "models" / "README.md").read_text()
-    agent = LSTMDaggerMemoryAgent(checkpoint=str(tmp_path / "models" / "region1.pt"))
+    agent = LSTMDaggerAgent(checkpoint=str(tmp_path / "models" / "region1.pt"))
     assert agent.net.cfg.memory_beams == 16
     plain = tmp_path / "models" / "region2"
     plain.mkdir()

@@ -7,9 +7,10 @@ other weights (`shipped/models/lstm_dagger/region<N>.pt`, see its README.md).
 * `lstm_dagger_ppo` and `distributed_lstm_dagger_ppo` ‡: the same on the DAgger models fine-tuned by
   PPO with the environment's reward (`fine_tune.py`, `shipped/models/lstm_dagger_ppo/`);
 * `lstm_dagger_ensemble`: a region's DAgger models driving as one, the mean of their actions
-  (`shipped/models/lstm_dagger_ensemble/region<N>/`, where it beat the single model on validation);
-* `lstm_dagger_memory`: DAgger students whose LSTM also reads the scan of the depth points they have
-  seen (`--memory-beams`, beyond Fig. 1; `shipped/models/lstm_dagger_memory/`, the regions it ships).
+  (`shipped/models/lstm_dagger_ensemble/region<N>/`, where it beat the single model on validation).
+
+A student trained with a memory input (`--memory-beams`, beyond Fig. 1) runs as `lstm_dagger` with
+`checkpoint=PATH`: the agent computes the scan its network reads.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from factorynav.benchmark.agents import register_agent
 DAGGER_MODELS_DIR = shipped.models("lstm_dagger")
 FINE_TUNED_MODELS_DIR = shipped.models("lstm_dagger_ppo")
 ENSEMBLE_MODELS_DIR = shipped.models("lstm_dagger_ensemble")
-MEMORY_MODELS_DIR = shipped.models("lstm_dagger_memory")
 
 
 @register_agent("lstm_dagger")
@@ -64,11 +64,3 @@ class LSTMDaggerEnsembleAgent(LSTMEnsembleAgent):
     version = "1"
     models_dir = ENSEMBLE_MODELS_DIR
 
-
-@register_agent("lstm_dagger_memory")
-class LSTMDaggerMemoryAgent(LSTMPPOAgent):
-    """A DAgger student that also reads a scan of the depth points it has seen, kept in odometry from
-    V(t-1) (`depth_memory.MemoryScan`, computed from the observation alone): Fig. 1 plus a memory input."""
-
-    version = "1"
-    models_dir = MEMORY_MODELS_DIR

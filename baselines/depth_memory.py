@@ -68,7 +68,7 @@ class MemoryScan:
 
     KEY = MEMORY_KEY  # the observation key the network reads it under
 
-    KEEP_WITHIN = 3.0  # m: points are kept this long even for a shorter scan, so a corner seen from afar and
+    KEEP_WITHIN = 3.0  # m: points are kept this near even for a shorter scan, so a corner seen from afar and
     # passed out of view is still there when it comes within reach
 
     def __init__(self, beams: int, reach: float = 3.0):

@@ -63,4 +63,3 @@ class LSTMDaggerEnsembleAgent(LSTMEnsembleAgent):
 
     version = "1"
     models_dir = ENSEMBLE_MODELS_DIR
-

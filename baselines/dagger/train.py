@@ -2,9 +2,9 @@
 
     python -m factorynav.baselines.dagger.train --task FactoryNav-Region1-v0 --run-dir runs/dagger/region1
 
-The student is the unchanged Fig. 1 network (`LocalRegionNet`, the task's observation only: it never
-sees the map, its pose or a geodesic). The teacher is the privileged cost-to-go expert (`expert.py`),
-which labels every state the student visits. Each round:
+The student is the unchanged Fig. 1 network (`LocalRegionNet`, unless `memory_beams`, see 2. below;
+the task's observation only: it never sees the map, its pose or a geodesic). The teacher is the
+privileged cost-to-go expert (`expert.py`), which labels every state the student visits. Each round:
 
 1. collect: episodes of the region's training curriculum (training targets, late starts, channel
    jobs; `lstm_ppo/curriculum.py`) driven by a per-step mixture, the expert with probability beta and
@@ -22,6 +22,9 @@ which labels every state the student visits. Each round:
    with `target_jitter`, its target input as if the target lay a little elsewhere (labels unchanged);
    with `aux_scan_weight`, a training-only head also predicts from the LSTM's output a short-range
    scan all round the robot (`ScanAuxiliary`), so the memory must keep what the camera no longer sees;
+   with `memory_beams`, the student is given that scan instead, from the depth points it has seen
+   (`depth_memory.MemoryScan`, the observation only; recorded in the pool): not Fig. 1 any more, so
+   `ship()` keeps it out of `lstm_dagger`'s models;
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
    benchmark's own `run_episode`; the best validation success (ties: the better SPL) is kept as `best.pt` (the paper's rule
    "new-target success decides whether training goes on", on targets the scores never use), and the

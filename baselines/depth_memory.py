@@ -66,8 +66,6 @@ class MemoryScan:
     """The memory input of a student network, one episode at a time: call it on every observation,
     in order, from the episode's first (`reset()` between episodes); it returns that step's scan."""
 
-    KEY = MEMORY_KEY  # the observation key the network reads it under
-
     KEEP_WITHIN = 3.0  # m: points are kept this near even for a shorter scan, so a corner seen from afar and
     # passed out of view is still there when it comes within reach
 
@@ -86,8 +84,9 @@ class MemoryScan:
         return scan_of_points(self.memory.update(observation), self.beams, self.reach)
 
     def add_to(self, observation: dict) -> dict:
-        """The observation with this step's scan under `KEY` (the env's own dict is left as it is)."""
-        return {**observation, self.KEY: self(observation)}
+        """The observation with this step's scan under `MEMORY_KEY`, the key the network reads (the
+        env's own dict is left as it is)."""
+        return {**observation, MEMORY_KEY: self(observation)}
 
 
 def memory_for(net) -> MemoryScan | None:

@@ -55,8 +55,8 @@ import torch
 
 from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAMS, ScanAuxiliary, WeightAverage,
                                                  disagreement, fit)
-from factorynav.baselines.depth_memory import MemoryScan, memory_for
-from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
+from factorynav.baselines.depth_memory import memory_for
+from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 RELABELLED_KEYS = ("target", "prev_reward", "label")  # what another target changes in a recorded path
@@ -157,7 +157,7 @@ def _collect_episode(job: dict) -> dict:
     target = base.current_episodes[0]["target"]
     state = net.initial_state(1) if net is not None else None
     memory = memory_for(_W["net"])
-    keys = (*OBS_KEYS, MemoryScan.KEY) if memory is not None else OBS_KEYS
+    keys = (*OBS_KEYS, MEMORY_KEY) if memory is not None else OBS_KEYS
     steps: dict[str, list] = {k: [] for k in (*keys, "label")}
     poses = []
     student_steps = 0

@@ -25,7 +25,7 @@ from factorynav.tasks.nav_env import DEPTH_RANGE_M
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 VECTOR_DIM = 6
-MEMORY_KEY = "memory_scan"  # `depth_memory.MemoryScan.KEY`: the observation key of a memory input
+MEMORY_KEY = "memory_scan"  # the observation key of a memory input (`depth_memory.MemoryScan.add_to`)
 
 
 @dataclass(frozen=True)

@@ -343,10 +343,6 @@ def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
               + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:
         init = load_checkpoint(cfg.init_from)
-        if init["config"]["net"].get("memory_beams", 0):
-            raise ValueError(f"--init-from {cfg.init_from} reads a memory scan (memory_beams "
-                             f"{init['config']['net']['memory_beams']}), which PPO's vector envs do not compute; "
-                             "PPO trains and fine-tunes Fig. 1 networks only")
         if NetConfig(**init["config"]["net"]) != cfg.net:
             raise ValueError(f"--init-from {cfg.init_from} has network {init['config']['net']}, "
                              f"this run {dataclasses.asdict(cfg.net)}")
@@ -538,14 +534,14 @@ def parse_config(argv=None) -> TrainConfig:
         default = f.default
         kind = hints.get(f.name) or (str if default is None else _flag if isinstance(default, bool) else type(default))
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
-    for f in dataclasses.fields(NetConfig):  # the network's options as --net-<name>
-        if f.name.startswith("memory_"):  # the vector envs' observations carry no memory scan
-            continue
+    # the network's options as --net-<name>; not the memory input: the vector envs carry no memory scan
+    net_fields = [f for f in dataclasses.fields(NetConfig) if not f.name.startswith("memory_")]
+    for f in net_fields:
         p.add_argument("--net-" + f.name.replace("_", "-"), dest="net_" + f.name, type=type(f.default),
                        default=f.default, metavar=type(f.default).__name__.upper())
     args = vars(p.parse_args(argv))
     try:
-        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in dataclasses.fields(NetConfig) if not f.name.startswith("memory_")})
+        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in net_fields})
     except ValueError as e:
         p.error(str(e))
     return TrainConfig(**args, net=net)

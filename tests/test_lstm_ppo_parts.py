@@ -435,3 +435,45 @@ def test_cpu_budget_reports_each_part_and_the_ceiling_they_imply(capsys):
         with pytest.raises(SystemExit):
             cpu_budget.main(bad)
     assert "accepted: FactoryNav-Region1-v0" in capsys.readouterr().err
+
+
+def test_annealed_lr_falls_to_zero_and_target_kl_cuts_the_epochs():
+    """`anneal_lr`: lr at a step count is a function of the counters (a resume continues it);
+    `target_kl`: an update whose first epoch moves the policy past the limit runs one epoch."""
+    from factorynav.baselines.lstm_ppo.model import NetConfig
+    from factorynav.baselines.lstm_ppo.train import Rollout, TrainConfig, parse_config, ppo_update, scheduled_lr
+
+    cfg = TrainConfig(total_env_steps=1000, lr=1e-3, anneal_lr=True)
+    assert [scheduled_lr(cfg, s) for s in (0, 250, 1000, 1200)] == pytest.approx([1e-3, 7.5e-4, 0.0, 0.0])
+    assert scheduled_lr(TrainConfig(lr=1e-3), 10**6) == 1e-3
+    with pytest.raises(ValueError, match="target_kl"):
+        TrainConfig(target_kl=0.0)
+    with pytest.raises(SystemExit):
+        parse_config(["--target-kl", "-1"])
+    assert parse_config(["--target-kl", "0.02", "--anneal-lr", "true"]).target_kl == 0.02
+
+    rng = np.random.default_rng(0)
+    T, N, L = 16, 2, 8
+    small = NetConfig(rgb_embed=16, depth_embed=8, lstm_hidden=16)
+    x = preprocess(_fake_obs(T, N, rng))
+    torch.manual_seed(0)
+    template = LocalRegionNet(small)
+    hidden = T, small.lstm_layers, N, small.lstm_hidden
+    with torch.no_grad():
+        feat, _ = template.unroll(x, torch.zeros(T, N, dtype=torch.bool), template.initial_state(N))
+        dist, value = template.heads(feat)
+        action = dist.sample()
+        ro = Rollout(obs=x, start=torch.zeros(T, N, dtype=torch.bool), h=torch.zeros(hidden), c=torch.zeros(hidden),
+                     action=action, logprob=dist.log_prob(action).sum(-1), value=value, reward=torch.randn(T, N),
+                     done=torch.zeros(T, N), valid=torch.ones(T, N), last_value=torch.zeros(N), env_time_s=0.0)
+    adv, ret = torch.randn(T, N), torch.randn(T, N)
+    chunks = chunk_starts(T, N, L)
+    epochs = {}
+    for limit in (None, 1e-9):
+        net = LocalRegionNet(small)
+        net.load_state_dict(template.state_dict())
+        cfg = TrainConfig(num_steps=T, num_envs=N, seq_len=L, num_minibatches=2, update_epochs=4, target_kl=limit, net=small)
+        out = ppo_update(net, torch.optim.Adam(net.parameters(), lr=1e-2), ro, adv, ret, chunks,
+                         np.random.default_rng(0), cfg)
+        epochs[limit] = int(out[-1])
+    assert epochs == {None: 4, 1e-9: 1}

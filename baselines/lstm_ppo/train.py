@@ -56,6 +56,8 @@ class TrainConfig:
     update_epochs: int = 4
     total_env_steps: int = 600_000
     lr: float = 3e-4
+    anneal_lr: bool = False  # lr falls linearly to 0 at total_env_steps (CleanRL's default; off in the shipped runs)
+    target_kl: float | None = None  # stop an update's epochs once an epoch's mean approx. KL exceeds it
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_coef: float = 0.2
@@ -85,6 +87,12 @@ class TrainConfig:
     run_dir: str = "runs/lstm_ppo"
     wandb_mode: str = "offline"
     net: NetConfig = field(default_factory=NetConfig)
+
+    def __post_init__(self):
+        if self.target_kl is not None and not self.target_kl > 0:
+            raise ValueError(f"target_kl {self.target_kl}: a positive approx. KL (e.g. 0.02), or None for no limit")
+        if self.anneal_lr and not self.total_env_steps > 0:
+            raise ValueError(f"anneal_lr needs a positive total_env_steps, got {self.total_env_steps}")
 
 
 def _save(path: Path, payload: dict) -> None:
@@ -285,12 +293,16 @@ def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", s
 
 def ppo_update(net, opt, ro: Rollout, adv: torch.Tensor, ret: torch.Tensor, chunks, rng: np.random.Generator,
                cfg: "TrainConfig", update_index: int = 10**9) -> np.ndarray:
-    """`update_epochs` passes over sequence-chunk minibatches; returns the mean policy loss, value
-    loss, entropy, approx. KL and clip fraction over the valid steps. Update `update_index` (0-based)
-    below `cfg.critic_warmup_updates` trains the value head only."""
+    """Up to `update_epochs` passes over sequence-chunk minibatches (fewer when an epoch's mean
+    approx. KL passes `cfg.target_kl`); returns the mean policy loss, value loss, entropy, approx.
+    KL and clip fraction over the valid steps, and the number of epochs run. Update `update_index`
+    (0-based) below `cfg.critic_warmup_updates` trains the value head only."""
     stats, L = [], cfg.seq_len
     critic_only = update_index < cfg.critic_warmup_updates
+    epochs = 0
     for _epoch in range(cfg.update_epochs):
+        epochs += 1
+        epoch_start = len(stats)
         for mb in minibatches(chunks, cfg.num_minibatches, rng):
             feat, _ = net.unroll({k: gather(v, mb, L) for k, v in ro.obs.items()}, gather(ro.start, mb, L),
                                  gather_state(ro.h, ro.c, mb))
@@ -321,7 +333,18 @@ def ppo_update(net, opt, ro: Rollout, adv: torch.Tensor, ret: torch.Tensor, chun
                 stats.append([float((pg * m).sum() / denom), float((v_loss * m).sum() / denom),
                               float((ent * m).sum() / denom), float((approx_kl * m).sum() / denom),
                               float((clipped * m).sum() / denom)])
-    return np.mean(stats, 0)
+        if cfg.target_kl is not None and np.mean([row[3] for row in stats[epoch_start:]]) > cfg.target_kl:
+            break
+    return np.append(np.mean(stats, 0), epochs)
+
+
+def scheduled_lr(cfg: "TrainConfig", global_step: int) -> float:
+    """The learning rate of the update that starts at `global_step`: constant, or with `anneal_lr`
+    falling linearly from `lr` to 0 at `total_env_steps` (a function of the counters alone, so a
+    resumed run continues the same schedule)."""
+    if not cfg.anneal_lr:
+        return cfg.lr
+    return cfg.lr * max(0.0, 1.0 - global_step / cfg.total_env_steps)
 
 
 def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
@@ -410,7 +433,10 @@ def train(cfg: TrainConfig) -> dict:
             adv, ret = compute_gae(ro.reward, ro.value, ro.done, ro.last_value, cfg.gamma, cfg.gae_lambda)
             # 3. the PPO update
             t_learn = time.perf_counter()
-            pg_l, v_l, ent_v, kl_v, clip_v = ppo_update(net, opt, ro, adv, ret, chunks, rng, cfg, state["update"])
+            lr_now = scheduled_lr(cfg, state["global_step"])
+            for group in opt.param_groups:
+                group["lr"] = lr_now
+            pg_l, v_l, ent_v, kl_v, clip_v, epochs = ppo_update(net, opt, ro, adv, ret, chunks, rng, cfg, state["update"])
             state["update"] += 1
             dt = time.perf_counter() - t_update
             state["wall_s"] += dt
@@ -419,6 +445,7 @@ def train(cfg: TrainConfig) -> dict:
                        (float(np.mean(run.recent)) if run.recent else None),
                        episode_return_last100=(float(np.mean([h["ret"] for h in last100])) if last100 else None),
                        policy_loss=pg_l, value_loss=v_l, entropy=ent_v, approx_kl=kl_v, clip_fraction=clip_v,
+                       lr=lr_now, epochs=int(epochs),
                        env_steps_per_s=float(ro.valid.sum()) / dt,  # real steps, as global_step counts them
                        env_time_s=ro.env_time_s, update_time_s=time.perf_counter() - t_learn, wall_s=state["wall_s"])
             # 4. the validation check: it decides best.pt and whether training goes on
@@ -527,7 +554,7 @@ def _flag(text: str) -> bool:
 def parse_config(argv=None) -> TrainConfig:
     """The command line (every TrainConfig field as --name, the network's as --net-name) -> TrainConfig."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    hints = {"max_episode_steps": int, "fine_tune_log_std": float}
+    hints = {"max_episode_steps": int, "fine_tune_log_std": float, "target_kl": float}
     for f in dataclasses.fields(TrainConfig):
         if f.name == "net":
             continue
@@ -542,9 +569,9 @@ def parse_config(argv=None) -> TrainConfig:
     args = vars(p.parse_args(argv))
     try:
         net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in net_fields})
+        return TrainConfig(**args, net=net)
     except ValueError as e:
         p.error(str(e))
-    return TrainConfig(**args, net=net)
 
 
 def main(argv=None) -> None:

@@ -477,3 +477,52 @@ def test_annealed_lr_falls_to_zero_and_target_kl_cuts_the_epochs():
                          np.random.default_rng(0), cfg)
         epochs[limit] = int(out[-1])
     assert epochs == {None: 4, 1e-9: 1}
+
+
+def test_tanh_gaussian_keeps_draws_in_range_acts_like_its_clipped_parent_and_trains():
+    """`action_dist='tanh_gaussian'`: no draw beyond the range, the same greedy action as the
+    clipped Gaussian on the same weights, a finite action entropy that falls once the draws pile on a
+    bound, and PPO's ratio on the stored pre-tanh draws (1 before the first step)."""
+    from factorynav.baselines.lstm_ppo.agent import policy_action
+    from factorynav.baselines.lstm_ppo.model import NetConfig, TanhGaussian
+    from factorynav.baselines.lstm_ppo.train import Rollout, TrainConfig, ppo_update
+
+    with pytest.raises(ValueError, match="action_dist must be one of"):
+        NetConfig(action_dist="beta")
+    with pytest.raises(ValueError, match="needs std_units 'normalised'"):
+        NetConfig(action_dist="tanh_gaussian")
+    small = dict(rgb_embed=16, depth_embed=8, lstm_hidden=16, std_units="normalised", init_log_std=1.0)
+    torch.manual_seed(0)
+    clipped = LocalRegionNet(NetConfig(**small))
+    squashed = LocalRegionNet(NetConfig(**small, action_dist="tanh_gaussian"))
+    squashed.load_state_dict(clipped.state_dict())
+    rng = np.random.default_rng(0)
+    T, N, L = 16, 2, 8
+    x = preprocess(_fake_obs(T, N, rng))
+    with torch.no_grad():
+        feat, _ = clipped.unroll(x, torch.zeros(T, N, dtype=torch.bool), clipped.initial_state(N))
+        d_clip, _ = clipped.heads(feat)
+        d_tanh, value = squashed.heads(feat)
+    assert isinstance(d_tanh, TanhGaussian) and torch.allclose(d_tanh.mean, d_clip.mean)
+    low, high = torch.tensor([0.0, -1.5]), torch.tensor([1.0, 1.5])
+    clip_draws = policy_action(d_clip, torch.Generator().manual_seed(1))
+    tanh_draws = policy_action(d_tanh, torch.Generator().manual_seed(1))
+    assert ((clip_draws < low) | (clip_draws > high)).any()  # std e^1 of half the range: many draws fall outside
+    assert ((tanh_draws >= low) & (tanh_draws <= high)).all()
+    wide = TanhGaussian(torch.zeros(4000, 2), torch.full((4000, 2), 3.0), low, (high - low) / 2)
+    narrow = TanhGaussian(torch.zeros(4000, 2), torch.full((4000, 2), 0.5), low, (high - low) / 2)
+    # the Gaussian before the tanh has the larger entropy when wide; the action's is smaller (piled on the bounds)
+    assert torch.isfinite(wide.entropy()).all() and wide.entropy().mean() < narrow.entropy().mean()
+
+    cfg = TrainConfig(num_steps=T, num_envs=N, seq_len=L, num_minibatches=2, update_epochs=1, ent_coef=0.01,
+                      net=NetConfig(**small, action_dist="tanh_gaussian"))
+    with torch.no_grad():
+        raw = d_tanh.sample()
+        hidden = T, cfg.net.lstm_layers, N, cfg.net.lstm_hidden
+        ro = Rollout(obs=x, start=torch.zeros(T, N, dtype=torch.bool), h=torch.zeros(hidden), c=torch.zeros(hidden),
+                     action=raw, logprob=d_tanh.log_prob(raw).sum(-1), value=value, reward=torch.randn(T, N),
+                     done=torch.zeros(T, N), valid=torch.ones(T, N), last_value=torch.zeros(N), env_time_s=0.0)
+    opt = torch.optim.Adam(squashed.parameters(), lr=1e-3)
+    pg, _v, ent, kl, clip_fraction, epochs = ppo_update(squashed, opt, ro, torch.randn(T, N), torch.randn(T, N),
+                                                       chunk_starts(T, N, L), np.random.default_rng(0), cfg)
+    assert np.isfinite([pg, ent, kl]).all() and epochs == 1 and kl < 0.05

@@ -220,8 +220,9 @@ def ensemble_members(folder: Path) -> list[Path]:
     return [p for n, p in sorted((int(n), p) for n, p in found if n.isdigit())]
 
 
-def policy_action(dist: torch.distributions.Normal, rng: torch.Generator | None) -> torch.Tensor:
-    """The mean action, or with a generator a draw from the policy (what training acts with)."""
+def policy_action(dist, rng: torch.Generator | None) -> torch.Tensor:
+    """The greedy action, or with a generator a draw from the policy (what training acts with);
+    `dist` is what `LocalRegionNet.heads` returns."""
     if rng is None:
         return dist.mean
-    return dist.mean + dist.stddev * torch.randn(dist.mean.shape, generator=rng)
+    return dist.to_action(dist.loc + dist.scale * torch.randn(dist.loc.shape, generator=rng))

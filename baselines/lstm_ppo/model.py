@@ -5,7 +5,8 @@
     [128 | 64 | target (d/10, sin b, cos b) | V(t-1) scaled | R(t-1)/10] -> 2-layer LSTM(128)
     (with `memory_beams` N > 0, beyond Fig. 1: also the N-beam scan of remembered depth points,
     `depth_memory.MemoryScan`, which whoever drives the network adds to each observation)
-    -> Gaussian policy over (linear, angular) velocity (tanh-squashed mean, learned log-std)
+    -> Gaussian policy over (linear, angular) velocity (tanh-squashed mean, learned log-std;
+       `action_dist` says whether a draw is clipped to the range or squashed by the same tanh)
     -> value
 
 About 0.55 M parameters (`count_parameters`); the 2.2 M version in shared/facts.md bounded PPO at
@@ -15,6 +16,7 @@ About 0.55 M parameters (`count_parameters`); the 2.2 M version in shared/facts.
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,10 +44,19 @@ class NetConfig:
     # (`depth_memory.MemoryScan`, observation-derived, kept in odometry), for the corners out of view
     memory_beams: int = 0
     memory_reach: float = 3.0  # m: the scan's range; farther (or nothing) reads as 1
+    # "clipped_gaussian": a Gaussian around the squashed mean, its draws clipped by the env (the shipped
+    # models); "tanh_gaussian": a Gaussian before the tanh, its draws squashed like the mean, so no
+    # draw lands beyond the range (`TanhGaussian`); the greedy action is the same function of the net
+    action_dist: str = "clipped_gaussian"
 
     def __post_init__(self):
         if self.std_units not in ("physical", "normalised"):
             raise ValueError(f"std_units must be 'physical' or 'normalised', got {self.std_units!r}")
+        if self.action_dist not in ACTION_DISTRIBUTIONS:
+            raise ValueError(f"action_dist must be one of {list(ACTION_DISTRIBUTIONS)}, got {self.action_dist!r}")
+        if self.action_dist == "tanh_gaussian" and self.std_units != "normalised":
+            raise ValueError("action_dist 'tanh_gaussian' draws before the tanh, where the std is in normalised "
+                             "units: it needs std_units 'normalised'")
         if isinstance(self.memory_beams, bool) or not isinstance(self.memory_beams, int) or not (
                 self.memory_beams == 0 or 4 <= self.memory_beams <= 360):
             raise ValueError(f"memory_beams must be 0 (no memory input) or a whole number in [4, 360], got {self.memory_beams!r}")
@@ -53,6 +64,44 @@ class NetConfig:
                 0.3 <= self.memory_reach <= 3.0):
             raise ValueError(f"memory_reach must be a number of metres in [0.3, 3.0] (the memory keeps points within 3 m), "
                              f"got {self.memory_reach!r}")
+
+
+class ClippedGaussian(torch.distributions.Normal):
+    """A Gaussian around the squashed mean; a draw beyond the action range is clipped by the env.
+
+    Every clipped draw moves the robot alike yet pulls the mean outward by its own amount, so near
+    a bound the gradient pushes the mean into the tanh's flat end (Fujita & Maeda 2018)."""
+
+    def to_action(self, raw: torch.Tensor) -> torch.Tensor:
+        return raw
+
+
+class TanhGaussian(torch.distributions.Normal):
+    """A Gaussian over the pre-tanh output; a draw u becomes low + span * (tanh(u) + 1).
+
+    PPO's ratio needs only the density of u (the squash's Jacobian cancels), so `log_prob` takes
+    the stored pre-tanh draw; `mean` is the greedy action, the squashed location."""
+
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, low: torch.Tensor, span: torch.Tensor):
+        super().__init__(loc, scale, validate_args=False)
+        self.low, self.span = low, span
+
+    def to_action(self, raw: torch.Tensor) -> torch.Tensor:
+        return self.low + self.span * (torch.tanh(raw) + 1)
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return self.to_action(self.loc)
+
+    def entropy(self) -> torch.Tensor:
+        """Of the action, per dimension: the Gaussian's plus E[log |da/du|], from one reparameterised
+        draw, so a spread that piles the draws on the bounds earns no bonus."""
+        u = self.rsample()
+        log_dtanh = 2 * (math.log(2.0) - u - torch.nn.functional.softplus(-2 * u))  # log(1 - tanh(u)^2), stable
+        return super().entropy() + torch.log(self.span) + log_dtanh
+
+
+ACTION_DISTRIBUTIONS = {"clipped_gaussian": ClippedGaussian, "tanh_gaussian": TanhGaussian}
 
 
 def scale_frames(rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -139,10 +188,16 @@ class LocalRegionNet(nn.Module):
         return torch.cat(out), (h, c)
 
     def heads(self, feat: torch.Tensor):
+        """Features -> (the policy, a `ClippedGaussian` or `TanhGaussian`, and the value)."""
         span = (self.action_high - self.action_low) / 2
-        mean = self.action_low + span * (torch.tanh(self.mean(feat)) + 1)
-        std = self.log_std.exp() * (span if self.cfg.std_units == "normalised" else 1.0)
-        return torch.distributions.Normal(mean, std.expand_as(mean)), self.value(feat).squeeze(-1)
+        pre = self.mean(feat)
+        if self.cfg.action_dist == "tanh_gaussian":
+            dist = TanhGaussian(pre, self.log_std.exp().expand_as(pre), self.action_low, span)
+        else:
+            mean = self.action_low + span * (torch.tanh(pre) + 1)
+            std = self.log_std.exp() * (span if self.cfg.std_units == "normalised" else 1.0)
+            dist = ClippedGaussian(mean, std.expand_as(mean))
+        return dist, self.value(feat).squeeze(-1)
 
 
 @contextlib.contextmanager

@@ -227,7 +227,8 @@ class EnvsInProgress:
 
 
 def act(net, x: dict, lstm):
-    """One acting step for N envs from preprocessed inputs: (policy, value, sampled action, LSTM state)."""
+    """One acting step for N envs from preprocessed inputs: (policy, value, a draw, LSTM state); the
+    draw is what the log-prob is of, `policy.to_action(draw)` what the env gets."""
     n = x["vec"].shape[0]
     with acting_step():
         feat, lstm = net.unroll({k: v[None] for k, v in x.items()}, torch.zeros(1, n, dtype=torch.bool), lstm)
@@ -255,7 +256,7 @@ def collect_rollout(net, envs, run: EnvsInProgress, sampler: "EpisodeSampler", s
             # ago (its reset comes now), with that episode's LSTM state: value = V(s_T)
             buf["reward"][-1] = truncation_bootstrap(buf["reward"][-1], value, run.truncated, cfg.gamma)
         t0 = time.perf_counter()
-        run.obs, reward, term, trunc, info = envs.step(action.numpy())
+        run.obs, reward, term, trunc, info = envs.step(dist.to_action(action).numpy())
         t_env += time.perf_counter() - t0
         done = np.logical_or(term, trunc)
         valid = ~run.prev_done
@@ -366,7 +367,8 @@ def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
               + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:
         init = load_checkpoint(cfg.init_from)
-        if NetConfig(**init["config"]["net"]) != cfg.net:
+        # the action distribution may change: both have the same weights and the same greedy action
+        if dataclasses.replace(NetConfig(**init["config"]["net"]), action_dist=cfg.net.action_dist) != cfg.net:
             raise ValueError(f"--init-from {cfg.init_from} has network {init['config']['net']}, "
                              f"this run {dataclasses.asdict(cfg.net)}")
         net.load_state_dict(init["model"])

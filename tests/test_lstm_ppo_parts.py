@@ -526,3 +526,27 @@ def test_tanh_gaussian_keeps_draws_in_range_acts_like_its_clipped_parent_and_tra
     pg, _v, ent, kl, clip_fraction, epochs = ppo_update(squashed, opt, ro, torch.randn(T, N), torch.randn(T, N),
                                                        chunk_starts(T, N, L), np.random.default_rng(0), cfg)
     assert np.isfinite([pg, ent, kl]).all() and epochs == 1 and kl < 0.05
+
+
+def test_init_from_may_switch_the_action_distribution_but_not_the_network(tmp_path):
+    import dataclasses
+
+    from factorynav.baselines.lstm_ppo.model import NetConfig
+    from factorynav.baselines.lstm_ppo.train import TrainConfig, _start_or_resume
+
+    small = NetConfig(rgb_embed=16, depth_embed=8, lstm_hidden=16, std_units="normalised")
+    torch.manual_seed(0)
+    parent = LocalRegionNet(small)
+    torch.save(dict(model=parent.state_dict(), config=dict(task="FactoryNav-Region4-v0", net=dataclasses.asdict(small)),
+                    update=3, state=dict(global_step=1000)), tmp_path / "parent.pt")
+    for net_cfg, ok in ((dataclasses.replace(small, action_dist="tanh_gaussian"), True),
+                        (dataclasses.replace(small, lstm_hidden=32), False)):
+        cfg = TrainConfig(task="FactoryNav-Region4-v0", init_from=str(tmp_path / "parent.pt"), net=net_cfg)
+        net = LocalRegionNet(net_cfg)
+        opt = torch.optim.Adam(net.parameters())
+        if ok:
+            _start_or_resume(cfg, tmp_path / f"run_{net_cfg.action_dist}", net, opt)
+            assert all(torch.equal(v, parent.state_dict()[k]) for k, v in net.state_dict().items())
+        else:
+            with pytest.raises(ValueError, match="has network"):
+                _start_or_resume(cfg, tmp_path / "run_wider", net, opt)

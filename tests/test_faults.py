@@ -196,10 +196,11 @@ def test_verify_reruns_the_agent_and_catches_a_tampered_record(tmp_path, capsys)
     assert rio.read_run(real).header["platform"] == here and set(here) == {"cpu", "cpu_capability", "renderer",
                                                                           "torch", "sapien"}
     assert all(isinstance(v, str) and v for v in here.values()) and "another platform" not in err
+    other_capability = "AVX2" if here["cpu_capability"] != "AVX2" else "AVX512"  # one this machine has not
     elsewhere = _edited(tampered, tmp_path / "elsewhere.jsonl",
-                        lambda r: r[0]["platform"].update(cpu="Other CPU", cpu_capability="AVX512"))
+                        lambda r: r[0]["platform"].update(cpu="Other CPU", cpu_capability=other_capability))
     code, _, err = _main(["verify", elsewhere, "--all"], capsys)
-    assert code == 2 and "another platform (cpu: 'Other CPU' -> " in err and "cpu_capability: 'AVX512' -> " in err
+    assert code == 2 and "another platform (cpu: 'Other CPU' -> " in err and f"cpu_capability: '{other_capability}' -> " in err
     assert "renderer:" not in err  # only what differs
     bad = _edited(real, tmp_path / "bad_platform.jsonl", lambda r: r[0].update(platform=["x86"]))
     with pytest.raises(rio.ResultsError, match="'platform' must be an object of strings"):

@@ -66,6 +66,12 @@ class NetConfig:
                              f"got {self.memory_reach!r}")
 
 
+def squash_to_range(pre: torch.Tensor, low: torch.Tensor, span: torch.Tensor) -> torch.Tensor:
+    """The mean head's pre-tanh output -> an action in [low, low + 2 span]: the greedy action of
+    both distributions, and a `TanhGaussian` draw's action."""
+    return low + span * (torch.tanh(pre) + 1)
+
+
 class ClippedGaussian(torch.distributions.Normal):
     """A Gaussian around the squashed mean; a draw beyond the action range is clipped by the env.
 
@@ -87,7 +93,7 @@ class TanhGaussian(torch.distributions.Normal):
         self.low, self.span = low, span
 
     def to_action(self, raw: torch.Tensor) -> torch.Tensor:
-        return self.low + self.span * (torch.tanh(raw) + 1)
+        return squash_to_range(raw, self.low, self.span)
 
     @property
     def mean(self) -> torch.Tensor:
@@ -101,7 +107,7 @@ class TanhGaussian(torch.distributions.Normal):
         return super().entropy() + torch.log(self.span) + log_dtanh
 
 
-ACTION_DISTRIBUTIONS = {"clipped_gaussian": ClippedGaussian, "tanh_gaussian": TanhGaussian}
+ACTION_DISTRIBUTIONS = ("clipped_gaussian", "tanh_gaussian")  # NetConfig.action_dist; `heads` builds them
 
 
 def scale_frames(rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -194,7 +200,7 @@ class LocalRegionNet(nn.Module):
         if self.cfg.action_dist == "tanh_gaussian":
             dist = TanhGaussian(pre, self.log_std.exp().expand_as(pre), self.action_low, span)
         else:
-            mean = self.action_low + span * (torch.tanh(pre) + 1)
+            mean = squash_to_range(pre, self.action_low, span)
             std = self.log_std.exp() * (span if self.cfg.std_units == "normalised" else 1.0)
             dist = ClippedGaussian(mean, std.expand_as(mean))
         return dist, self.value(feat).squeeze(-1)

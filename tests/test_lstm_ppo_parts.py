@@ -126,10 +126,12 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
         export_model(run_dir, "global", "FactoryNav-Full-v0", models)
     meta = export_model(run_dir, "region2", "FactoryNav-Region2-v0", models)
     assert meta["env_steps_total"] == state["global_step"] and meta["updates_total"] == state["update"]
+    # two stretches: the killed process and the resumed one, each with where it began
+    assert [(st["update"], st["env_steps"] > 0) for st in meta["stretches"]] == [(0, False), (done, True)]
     assert "optimizer" not in torch.load(models / "region2.pt", weights_only=False)
     assert (models / "region2" / "log.jsonl").read_text() == (run_dir / "log.jsonl").read_text()
     text = write_models_readme(models).read_text()
-    assert f"{state['global_step']:,}" in text and "# Shipped LSTM-PPO models of the agent `models`" in text
+    assert f"{state['global_step']:,} (2 stretches: " in text and "# Shipped LSTM-PPO models of the agent `models`" in text
     assert f"{meta['heldout_success_at_best']:.0%} (validation, 1 ep.)" in text and "world v1" not in text
     v1_meta = dict(meta)
     del v1_meta["check_split"]  # a world-v1 run: its checks were on held-out episodes
@@ -149,7 +151,8 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
     assert child["parent"]["env_steps_total"] == state["global_step"]
     assert child["env_steps_cumulative"] == 2 * state["global_step"]
     text = write_models_readme(models).read_text()
-    assert f"| {2 * state['global_step']:,} | {state['global_step']:,} + {state['global_step']:,} |" in text
+    one_run = f"{state['global_step']:,} (2 stretches: "
+    assert f"| {2 * state['global_step']:,} | {one_run}" in text and f" + {one_run}" in text
 
 
 def test_lstm_ppo_agent_needs_a_valid_checkpoint(tmp_path):

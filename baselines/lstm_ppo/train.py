@@ -380,6 +380,16 @@ def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
     return state, rng, resumed_rng, sampler_state
 
 
+def _record_stretch(state: dict, config_json: Path, revision: str) -> None:
+    """Note where this stretch of the run starts and which code runs it: a run resumed across
+    sessions may be trained by more than one revision, and config.json keeps only the latest."""
+    stretches = state.setdefault("stretches", [])
+    if not stretches and state["update"] > 0:  # resumed from a checkpoint made before stretches were kept
+        earlier = json.loads(config_json.read_text()).get("code_revision") if config_json.is_file() else None
+        stretches.append(dict(code_revision=earlier or "unknown", update=0, env_steps=0))
+    stretches.append(dict(code_revision=revision, update=state["update"], env_steps=state["global_step"]))
+
+
 def train(cfg: TrainConfig) -> dict:
     from factorynav.benchmark.results import code_revision
     from factorynav.tasks import episodes as episode_data
@@ -397,6 +407,7 @@ def train(cfg: TrainConfig) -> dict:
     net = LocalRegionNet(cfg.net)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
     state, rng, resumed_rng, sampler_state = _start_or_resume(cfg, run_dir, net, opt)
+    _record_stretch(state, run_dir / "config.json", code_revision())
     (run_dir / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), code_revision=code_revision()),
                                                     indent=1))
 

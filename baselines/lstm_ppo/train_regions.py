@@ -156,7 +156,8 @@ def export_model(run_dir: Path, name: str, task: str, out_dir: Path = MODELS_DIR
                 best_update=best["update"], env_steps_at_best=best["state"]["global_step"],
                 heldout_success_at_best=best["state"]["best_heldout"], env_steps_total=last["state"]["global_step"],
                 updates_total=last["state"]["update"], wall_s_total=round(last["state"]["wall_s"], 1),
-                evaluations=last["state"].get("evals", []), check_split="validation")
+                evaluations=last["state"].get("evals", []), check_split="validation",
+                stretches=last["state"].get("stretches", []))
     parent = run_dir / "parent_meta.json"
     if parent.is_file():  # a fine-tuned model: its budget includes the run it started from
         meta["parent"] = json.loads(parent.read_text())
@@ -183,6 +184,12 @@ def cumulative_wall_s(meta: dict | None) -> float:
     return sum(m["wall_s_total"] for m in lineage(meta))
 
 
+def _stretches_note(m: dict) -> str:
+    """' (2 stretches: abc123 def456)' for a run resumed across sessions; nothing for one stretch."""
+    revs = [st["code_revision"][:7] for st in m.get("stretches", [])]
+    return f" ({len(revs)} stretches: {' '.join(revs)})" if len(revs) > 1 else ""
+
+
 def _check_cell(m: dict) -> str:
     """A model's best training-time check and what it was made on: v1 runs (no `check_split` in
     their meta) checked on held-out episodes, later runs on validation episodes."""
@@ -197,7 +204,7 @@ def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
     metas = {p.parent.name: json.loads(p.read_text()) for p in sorted(out_dir.glob("*/meta.json"))}
     rows, commands = [], []
     for name, m in metas.items():
-        runs = " + ".join(f"{c['env_steps_total']:,}" for c in lineage(m))
+        runs = " + ".join(f"{c['env_steps_total']:,}" + _stretches_note(c) for c in lineage(m))
         rows.append(f"| {name} | {m['task']} | {m['seed']} | {cumulative_env_steps(m):,} | "
                     f"{runs} | {cumulative_wall_s(m) / 60:.0f} min | "
                     f"{m['env_steps_at_best']:,} | {_check_cell(m)} | "
@@ -221,7 +228,8 @@ def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
         "leaderboard scores all 100 held-out episodes. `global` is the equal-budget ablation: one",
         "model for the whole factory, trained with the four region models' env steps together.", "",
         "A fine-tuned model (`--init-from`) counts the steps and wall time of the run it started from:",
-        "the runs column lists each run's env steps, first run first.", "", *v1,
+        "the runs column lists each run's env steps, first run first, and the code revisions of a run",
+        "resumed in stretches (`meta.json`'s `stretches`: where each began, by which code).", "", *v1,
         "| model | task | seed | env steps (all runs) | runs | wall time | env steps at best (last run) | "
         "best check | code |",
         "|---|---|---:|---:|---|---:|---:|---:|---|", *rows, "", "Commands:", "",

@@ -407,9 +407,9 @@ def train(cfg: TrainConfig) -> dict:
     net = LocalRegionNet(cfg.net)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
     state, rng, resumed_rng, sampler_state = _start_or_resume(cfg, run_dir, net, opt)
-    _record_stretch(state, run_dir / "config.json", code_revision())
-    (run_dir / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), code_revision=code_revision()),
-                                                    indent=1))
+    revision = code_revision()  # one revision for the stretch and config.json (each call runs git twice)
+    _record_stretch(state, run_dir / "config.json", revision)
+    (run_dir / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), code_revision=revision), indent=1))
 
     env_kw = dict(max_episode_steps=cfg.max_episode_steps, episodes_path=_training_episodes(cfg, run_dir))
     shaping = partial(GeodesicShaping, gamma=cfg.gamma) if cfg.geodesic_shaping else None

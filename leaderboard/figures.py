@@ -16,14 +16,14 @@ CHECK_LABELS = {"validation": "validation targets", "heldout": "held-out targets
 
 
 def read_training_log(model_dir: Path) -> dict:
-    """Per-episode history and held-out evaluations of a shipped model's folder (episodes.jsonl and
+    """Per-episode history and training-time checks of a shipped model's folder (episodes.jsonl and
     meta.json) or of a training run folder (its last.pt), for curves of a run still going."""
     model_dir = Path(model_dir)
     if not (model_dir / "episodes.jsonl").is_file() and (model_dir / "last.pt").is_file():
-        from factorynav.baselines.lstm_ppo.train import load_checkpoint
+        from factorynav.baselines.lstm_ppo.train import checkpoint_state, load_checkpoint
 
-        state = load_checkpoint(model_dir / "last.pt")["state"]
-        return {"episodes": state["history"], "evals": state.get("evals", []), "meta": {}, "check_split": "validation"}
+        state = checkpoint_state(load_checkpoint(model_dir / "last.pt"))
+        return {"episodes": state["history"], "evals": state["evals"], "meta": {}, "check_split": "validation"}
     if not (model_dir / "meta.json").is_file():
         raise FileNotFoundError(f"{model_dir} is neither a shipped model folder (meta.json, episodes.jsonl) "
                                 "nor a training run folder (last.pt)")
@@ -53,7 +53,9 @@ def training_curves(logs: dict[str, dict], out_dir: Path) -> list[Path]:
         a = ax5[0, k]
         a.plot(steps, _running([e["success"] for e in log["episodes"]]), label="training episodes (last 100)")
         if log["evals"]:
-            a.plot([e["env_steps"] for e in log["evals"]], [e["heldout_success"] for e in log["evals"]], "o-",
+            # world-v1 runs checked on held-out episodes and name the key for that split
+            a.plot([e["env_steps"] for e in log["evals"]],
+                   [e.get("validation_success", e.get("heldout_success")) for e in log["evals"]], "o-",
                    label=f"{CHECK_LABELS[log.get('check_split', 'heldout')]} (greedy checks)")
         a.set(title=name, xlabel="env steps", ylim=(-0.02, 1.02))
         a.grid(alpha=0.3)

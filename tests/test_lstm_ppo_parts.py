@@ -109,7 +109,22 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
     assert done >= 2
     adam_steps = {int(s["step"]) for s in ck["optimizer"]["state"].values()}
     assert adam_steps == {done * 2 * 2}  # updates x epochs x minibatches: the optimizer was saved too
+    # as the code before the check's keys were named for its split wrote them: a resumed run (and
+    # its log) goes on under today's names
+    from factorynav.baselines.lstm_ppo.train import OLD_CHECK_KEYS, _save
+
+    old_name = {new: old for old, new in OLD_CHECK_KEYS.items()}
+    assert ck["state"]["evals"] and "best_validation" in ck["state"]
+    ck["state"] = {old_name.get(k, k): v for k, v in ck["state"].items()}
+    ck["state"]["evals"] = [{old_name.get(k, k): v for k, v in e.items()} for e in ck["state"]["evals"]]
+    _save(run_dir / "last.pt", ck)
+    rows = [json.loads(x) for x in (run_dir / "log.jsonl").read_text().splitlines()]
+    (run_dir / "log.jsonl").write_text("".join(json.dumps({old_name.get(k, k): v for k, v in r.items()}) + "\n"
+                                               for r in rows))
     state = train(TrainConfig(run_dir=str(run_dir), total_env_steps=ck["state"]["global_step"] + 60, **args))
+    checks = [e["update"] for e in state["evals"] if "validation_success" in e]
+    assert checks == list(range(2, state["update"] + 1, 2)) and state["best_validation"] >= 0
+    assert "heldout_success" not in (run_dir / "log.jsonl").read_text()
     assert state["update"] > done and state["global_step"] >= ck["state"]["global_step"] + 60
     updates = [json.loads(x)["update"] for x in (run_dir / "log.jsonl").read_text().splitlines()]
     resumed = updates[updates.index(done + 1, len(updates) - (state["update"] - done)):]
@@ -132,9 +147,10 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
     assert (models / "region2" / "log.jsonl").read_text() == (run_dir / "log.jsonl").read_text()
     text = write_models_readme(models).read_text()
     assert f"{state['global_step']:,} (2 stretches: " in text and "# Shipped LSTM-PPO models of the agent `models`" in text
-    assert f"{meta['heldout_success_at_best']:.0%} (validation, 1 ep.)" in text and "world v1" not in text
-    v1_meta = dict(meta)
-    del v1_meta["check_split"]  # a world-v1 run: its checks were on held-out episodes
+    assert f"{meta['validation_success_at_best']:.0%} (validation, 1 ep.)" in text and "world v1" not in text
+    v1_meta = dict(meta)  # a world-v1 run: its checks were on held-out episodes
+    v1_meta["heldout_success_at_best"] = v1_meta.pop("validation_success_at_best")
+    del v1_meta["check_split"]
     (models / "region2" / "meta.json").write_text(json.dumps(v1_meta))
     text = write_models_readme(models).read_text()
     assert "(heldout, 1 ep.)" in text and "world v1" in text
@@ -193,7 +209,7 @@ def test_learning_on_the_target_in_view_variant(tmp_path):
     state = train(TrainConfig(task="FactoryNav-Region2-v0", seed=0, episodes_path=str(episodes), max_episode_steps=40,
                               num_steps=128, lr=1e-3, total_env_steps=8000, eval_every=8, eval_episodes=20,
                               patience=100, run_dir=str(tmp_path / "run"), wandb_mode="disabled"))
-    trained = [h["heldout_success"] for h in state["evals"]]  # the checks run on the variant's validation split
+    trained = [h["validation_success"] for h in state["evals"]]  # the checks run on the variant's validation split
     assert random_success <= 0.25
     assert max(trained) >= 0.7 and max(trained) >= random_success + 0.45, (random_success, trained)
 

@@ -41,5 +41,5 @@ def test_training_jobs_run_on_ray(local_ray, tmp_path):
     (out,) = train_jobs([cfg], "local")
     assert out["update"] >= 2 and out["global_step"] >= 32
     log = [json.loads(x) for x in (tmp_path / "region4" / "log.jsonl").read_text().splitlines()]
-    assert [r["update"] for r in log] == list(range(1, out["update"] + 1)) and "heldout_success" in log[-1]
+    assert [r["update"] for r in log] == list(range(1, out["update"] + 1)) and "validation_success" in log[-1]
     assert (tmp_path / "region4" / "best.pt").exists() and (tmp_path / "region4" / "training_episodes.json").exists()

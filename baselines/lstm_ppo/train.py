@@ -10,7 +10,7 @@ task's validation episodes (targets disjoint from training and held-out ones) wi
 own `run_episode`; as in the paper, new-target success decides whether training goes on: it stops
 when that success has not improved for `patience` checks (after at least `min_env_steps`) or when
 the step budget runs out, and `best.pt` is the model with the best check (logged as
-`heldout_success`, the name the v1 logs use). The scored held-out split is never touched here.
+`validation_success`). The scored held-out split is never touched here.
 Training-episode success of
 the last 100 episodes is logged beside it. `last.pt` is written every `checkpoint_every` updates
 (atomically): a run killed with SIGKILL resumes from it with network, optimizer, counters, history,
@@ -159,23 +159,43 @@ def _restore_rng(state: dict) -> np.random.Generator:
     return rng
 
 
-def truncate_log(log: Path, update: int, key: str = "update") -> int:
+# What runs checkpointed before the check's keys were named for its split call them: since
+# episodes v2 the check is on validation episodes (world-v1 runs checked on held-out ones).
+OLD_CHECK_KEYS = {"best_heldout": "best_validation", "heldout_success": "validation_success"}
+
+
+def _renamed(row: dict, rename: dict) -> dict:
+    return {rename.get(k, k): v for k, v in row.items()}
+
+
+def checkpoint_state(ck: dict) -> dict:
+    """A PPO checkpoint's counters under today's key names (OLD_CHECK_KEYS)."""
+    state = _renamed(ck["state"], OLD_CHECK_KEYS)
+    state["evals"] = [_renamed(e, OLD_CHECK_KEYS) for e in state.get("evals", [])]
+    return state
+
+
+def truncate_log(log: Path, update: int, key: str = "update", rename: dict | None = None) -> int:
     """Keep the log rows whose `key` (update, or a DAgger round) is 1..`update` (a resumed run
-    writes the later ones again); returns how many rows were dropped. A torn last line goes too."""
+    writes the later ones again), with keys renamed by `rename`, so that a resumed log uses one
+    set of names; returns how many rows were dropped. A torn last line goes too."""
     if not log.exists():
         return 0
-    kept, dropped = [], 0
+    kept, dropped, renamed = [], 0, False
     for line in log.read_text().splitlines():
         try:
             row = json.loads(line)
         except json.JSONDecodeError:
             dropped += 1
             continue
-        if row.get(key, 0) <= update:
-            kept.append(line)
-        else:
+        if row.get(key, 0) > update:
             dropped += 1
-    if dropped:
+        elif rename and rename.keys() & row.keys():
+            kept.append(json.dumps(_renamed(row, rename)))
+            renamed = True
+        else:
+            kept.append(line)
+    if dropped or renamed:
         tmp = log.with_suffix(".tmp")
         tmp.write_text("".join(x + "\n" for x in kept))
         os.replace(tmp, log)
@@ -352,17 +372,16 @@ def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
     """Counters, RNG and sampler state: from `last.pt` if the run was interrupted, else fresh
     (optionally with the weights of `init_from`)."""
     rng = np.random.default_rng(cfg.seed)
-    state = dict(update=0, global_step=0, best_heldout=-1.0, evals_since_best=0, history=[], evals=[], wall_s=0.0)
+    state = dict(update=0, global_step=0, best_validation=-1.0, evals_since_best=0, history=[], evals=[], wall_s=0.0)
     last = run_dir / "last.pt"
     resumed_rng, sampler_state = None, None
     ck = resume_checkpoint(last, cfg.task, net, opt)
     if ck is not None:
-        state.update(ck["state"])
-        state.setdefault("evals", [])
+        state.update(checkpoint_state(ck))
         resumed_rng, sampler_state = ck.get("rng"), ck.get("sampler")
         if resumed_rng is None:  # a checkpoint from before RNG states were saved
             rng = np.random.default_rng([cfg.seed, state["update"]])
-        dropped = truncate_log(run_dir / "log.jsonl", state["update"])
+        dropped = truncate_log(run_dir / "log.jsonl", state["update"], rename=OLD_CHECK_KEYS)
         print(f"resumed from {last}: update {state['update']}, {state['global_step']} env steps"
               + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:
@@ -465,14 +484,12 @@ def train(cfg: TrainConfig) -> dict:
             if state["update"] % cfg.eval_every == 0:
                 t_eval = time.perf_counter()
                 sr = validation_success(net, eval_env, cfg.eval_episodes, cfg.seed)
-                # the check runs on the validation split since episodes v2; the key keeps the name the
-                # shipped (v1) logs use, where it was the held-out split
-                row["heldout_success"], row["eval_time_s"] = sr, time.perf_counter() - t_eval
+                row["validation_success"], row["eval_time_s"] = sr, time.perf_counter() - t_eval
                 state["wall_s"] += row["eval_time_s"]  # wall time counts the checks too
                 row["wall_s"] = state["wall_s"]
-                state["evals"].append(dict(update=state["update"], env_steps=state["global_step"], heldout_success=sr))
-                if sr > state["best_heldout"]:
-                    state["best_heldout"], state["evals_since_best"] = sr, 0
+                state["evals"].append(dict(update=state["update"], env_steps=state["global_step"], validation_success=sr))
+                if sr > state["best_validation"]:
+                    state["best_validation"], state["evals_since_best"] = sr, 0
                     _save(run_dir / "best.pt", _payload(net, opt, cfg, state))
                 else:
                     state["evals_since_best"] += 1

@@ -63,7 +63,7 @@ def main(argv=None) -> int:
             train(global_config(args.run_dir, budget, wandb_mode=args.wandb_mode))
         if args.ship or args.ship_only:
             meta = export_model(Path(args.run_dir), "global", FULL_TASK_ID)
-            print(f"shipped global: held-out {meta['heldout_success_at_best']:.0%} at "
+            print(f"shipped global: validation {meta['validation_success_at_best']:.0%} at "
                   f"{meta['env_steps_at_best']} env steps of {meta['env_steps_total']}", flush=True)
             print(f"wrote {write_models_readme()}")
     except (ValueError, FileNotFoundError) as e:

@@ -28,7 +28,7 @@ import torch
 
 from factorynav.baselines.lstm_ppo.agent import MODELS_DIR
 from factorynav.baselines.lstm_ppo.model import NetConfig
-from factorynav.baselines.lstm_ppo.train import TrainConfig, config_from_dict, load_checkpoint
+from factorynav.baselines.lstm_ppo.train import TrainConfig, checkpoint_state, config_from_dict, load_checkpoint
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks.episodes import task_id_for_region
 
@@ -97,7 +97,7 @@ def _train_job(cfg_dict: dict) -> dict:
     from factorynav.baselines.lstm_ppo.train import config_from_dict, train
 
     state = train(config_from_dict(cfg_dict))
-    return {k: state[k] for k in ("update", "global_step", "best_heldout", "wall_s")}
+    return {k: state[k] for k in ("update", "global_step", "best_validation", "wall_s")}
 
 
 def train_jobs(configs: list[dict], address: str) -> list[dict]:
@@ -139,25 +139,25 @@ def export_model(run_dir: Path, name: str, task: str, out_dir: Path = MODELS_DIR
     training log to `out_dir/<name>/`; the run must have trained `task`."""
     run_dir = Path(run_dir)
     best, last = load_checkpoint(run_dir / "best.pt"), load_checkpoint(run_dir / "last.pt")
+    best_state, last_state = checkpoint_state(best), checkpoint_state(last)
     cfg = config_from_dict(best["config"])
     if cfg.task != task:
         raise ValueError(f"{run_dir} trained {cfg.task}, not {task}")
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.save(dict(model=best["model"], config=best["config"], update=best["update"],
-                    state={k: best["state"][k] for k in ("update", "global_step", "best_heldout", "wall_s")}),
+                    state={k: best_state[k] for k in ("update", "global_step", "best_validation", "wall_s")}),
                out_dir / f"{name}.pt")
     logs = out_dir / name
     logs.mkdir(exist_ok=True)
     (logs / "log.jsonl").write_text((run_dir / "log.jsonl").read_text())
-    (logs / "episodes.jsonl").write_text("".join(json.dumps(h) + "\n" for h in last["state"]["history"]))
+    (logs / "episodes.jsonl").write_text("".join(json.dumps(h) + "\n" for h in last_state["history"]))
     run_cfg = json.loads((run_dir / "config.json").read_text())
     meta = dict(task=cfg.task, seed=cfg.seed, init_from=cfg.init_from, code_revision=run_cfg.get("code_revision"),
                 command=" ".join(["python -m factorynav.baselines.lstm_ppo.train"] + _command(best["config"])[3:]),
-                best_update=best["update"], env_steps_at_best=best["state"]["global_step"],
-                heldout_success_at_best=best["state"]["best_heldout"], env_steps_total=last["state"]["global_step"],
-                updates_total=last["state"]["update"], wall_s_total=round(last["state"]["wall_s"], 1),
-                evaluations=last["state"].get("evals", []), check_split="validation",
-                stretches=last["state"].get("stretches", []))
+                best_update=best["update"], env_steps_at_best=best_state["global_step"],
+                validation_success_at_best=best_state["best_validation"], env_steps_total=last_state["global_step"],
+                updates_total=last_state["update"], wall_s_total=round(last_state["wall_s"], 1),
+                evaluations=last_state["evals"], check_split="validation", stretches=last_state.get("stretches", []))
     parent = run_dir / "parent_meta.json"
     if parent.is_file():  # a fine-tuned model: its budget includes the run it started from
         meta["parent"] = json.loads(parent.read_text())
@@ -190,12 +190,19 @@ def _stretches_note(m: dict) -> str:
     return f" ({len(revs)} stretches: {' '.join(revs)})" if len(revs) > 1 else ""
 
 
+def best_check(m: dict) -> tuple[float, str]:
+    """A model's best training-time check and the split it was made on: world-v1 runs checked on
+    held-out episodes (their meta says `heldout_success_at_best`), later runs on validation ones."""
+    if "validation_success_at_best" in m:
+        return m["validation_success_at_best"], "validation"
+    return m["heldout_success_at_best"], "heldout"
+
+
 def _check_cell(m: dict) -> str:
-    """A model's best training-time check and what it was made on: v1 runs (no `check_split` in
-    their meta) checked on held-out episodes, later runs on validation episodes."""
     words = m["command"].split()
     n = words[words.index("--eval-episodes") + 1] if "--eval-episodes" in words else "?"
-    return f"{m['heldout_success_at_best']:.0%} ({m.get('check_split', 'heldout')}, {n} ep.)"
+    success, split = best_check(m)
+    return f"{success:.0%} ({split}, {n} ep.)"
 
 
 def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
@@ -216,7 +223,7 @@ def write_models_readme(out_dir: Path = MODELS_DIR) -> Path:
     v1 = ["Models whose best check is on held-out episodes were trained on world v1 (factory plan v1,",
           "episodes v1: one prop stream for all regions, no validation split) and selected on those",
           "episodes; the world has since changed (plan v2, episodes v2), and the leaderboard scores them",
-          "on the current world as they are.", ""] if any("check_split" not in m for m in metas.values()) else []
+          "on the current world as they are.", ""] if any(best_check(m)[1] == "heldout" for m in metas.values()) else []
     text = "\n".join([
         "# Shipped LSTM-PPO models" + ("" if out_dir == MODELS_DIR else f" of the agent `{Path(out_dir).name}`"), "",
         f"Generated by `{ship}`" + (" (and" if "global" in metas else "; do not edit."),

@@ -15,6 +15,7 @@
     factorynav reproduce                     the main job: Table I and every artefact from the shipped models
     factorynav retrain --dry-run             every learned model from scratch (four resumable steps)
     factorynav curves RUN...                 training curves (cf. Fig. 5 and 6) of training runs
+    factorynav checks RUN...                 a run's checks: how much of their swing one check's noise explains
     factorynav leaderboard                   rebuild tables, figures, LEADERBOARD.md and the site from results
 
 Every command answers bad input with one line naming what was wrong and what is accepted.
@@ -449,6 +450,12 @@ def cmd_curves(args) -> None:
         print(p)
 
 
+def cmd_checks(args) -> None:
+    from factorynav.leaderboard.training_checks import check_noise_table
+
+    print(check_noise_table(args.runs, after=args.after, episodes=args.episodes), end="")
+
+
 def run_labels(runs: list[str]) -> list[str]:
     """Curve labels for run folders: the folder name, with as many parent folders as it takes to
     tell runs apart (runs/ppo/region1 and shipped/models/lstm_ppo/region1 must not share a curve)."""
@@ -613,6 +620,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("runs", nargs="+", help="run folders (with last.pt) or shipped model folders (with meta.json)")
     s.add_argument("--out", default="outputs/curves")
     s.set_defaults(func=cmd_curves)
+
+    s = sub.add_parser("checks", help="a run's training-time checks: their spread beside the binomial spread of one check")
+    s.add_argument("runs", nargs="+", help="folders with a log.jsonl: training runs, campaign records, shipped models")
+    s.add_argument("--after", type=int, default=0, help="only the checks made after this many env steps")
+    s.add_argument("--episodes", type=int, default=None,
+                   help="episodes per check (default: from the folder's config.json or meta.json)")
+    s.set_defaults(func=cmd_checks)
 
     s = sub.add_parser("leaderboard", help="rebuild the leaderboard page, tables, figures and site from results files")
     s.add_argument("--results-dir", default=str(shipped.RESULTS))

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from factorynav.leaderboard.training_checks import CHECK_KEYS  # noqa: E402
 
 CHECK_LABELS = {"validation": "validation targets", "heldout": "held-out targets"}
 
@@ -53,9 +54,8 @@ def training_curves(logs: dict[str, dict], out_dir: Path) -> list[Path]:
         a = ax5[0, k]
         a.plot(steps, _running([e["success"] for e in log["episodes"]]), label="training episodes (last 100)")
         if log["evals"]:
-            # world-v1 runs checked on held-out episodes and name the key for that split
             a.plot([e["env_steps"] for e in log["evals"]],
-                   [e.get("validation_success", e.get("heldout_success")) for e in log["evals"]], "o-",
+                   [next(e[k] for k in CHECK_KEYS if k in e) for e in log["evals"]], "o-",
                    label=f"{CHECK_LABELS[log.get('check_split', 'heldout')]} (greedy checks)")
         a.set(title=name, xlabel="env steps", ylim=(-0.02, 1.02))
         a.grid(alpha=0.3)

@@ -159,8 +159,9 @@ def _restore_rng(state: dict) -> np.random.Generator:
     return rng
 
 
-# What runs checkpointed before the check's keys were named for its split call them: since
-# episodes v2 the check is on validation episodes (world-v1 runs checked on held-out ones).
+# What runs checkpointed before the check's keys were named for its split call them. Those runs
+# are on episodes v2 and checked validation episodes; the world-v1 runs, whose shipped records keep
+# `heldout_success` (they did check held-out episodes), left no run folders to resume or export.
 OLD_CHECK_KEYS = {"best_heldout": "best_validation", "heldout_success": "validation_success"}
 
 

@@ -145,6 +145,12 @@ def test_tiny_training_run_checkpoints_is_killed_and_resumes(tmp_path):
     assert [(st["update"], st["env_steps"] > 0) for st in meta["stretches"]] == [(0, False), (done, True)]
     assert "optimizer" not in torch.load(models / "region2.pt", weights_only=False)
     assert (models / "region2" / "log.jsonl").read_text() == (run_dir / "log.jsonl").read_text()
+    # a run stopped under the old names ships its log under today's
+    text_now = (run_dir / "log.jsonl").read_text()
+    (run_dir / "log.jsonl").write_text(text_now.replace('"validation_success"', '"heldout_success"'))
+    export_model(run_dir, "region2", "FactoryNav-Region2-v0", models)
+    assert (models / "region2" / "log.jsonl").read_text() == text_now
+    (run_dir / "log.jsonl").write_text(text_now)
     text = write_models_readme(models).read_text()
     assert f"{state['global_step']:,} (2 stretches: " in text and "# Shipped LSTM-PPO models of the agent `models`" in text
     assert f"{meta['validation_success_at_best']:.0%} (validation, 1 ep.)" in text and "world v1" not in text

@@ -165,14 +165,14 @@ def _restore_rng(state: dict) -> np.random.Generator:
 OLD_CHECK_KEYS = {"best_heldout": "best_validation", "heldout_success": "validation_success"}
 
 
-def _renamed(row: dict, rename: dict) -> dict:
+def renamed(row: dict, rename: dict) -> dict:
     return {rename.get(k, k): v for k, v in row.items()}
 
 
 def checkpoint_state(ck: dict) -> dict:
     """A PPO checkpoint's counters under today's key names (OLD_CHECK_KEYS)."""
-    state = _renamed(ck["state"], OLD_CHECK_KEYS)
-    state["evals"] = [_renamed(e, OLD_CHECK_KEYS) for e in state.get("evals", [])]
+    state = renamed(ck["state"], OLD_CHECK_KEYS)
+    state["evals"] = [renamed(e, OLD_CHECK_KEYS) for e in state.get("evals", [])]
     return state
 
 
@@ -182,7 +182,7 @@ def truncate_log(log: Path, update: int, key: str = "update", rename: dict | Non
     set of names; returns how many rows were dropped. A torn last line goes too."""
     if not log.exists():
         return 0
-    kept, dropped, renamed = [], 0, False
+    kept, dropped, rewritten = [], 0, False
     for line in log.read_text().splitlines():
         try:
             row = json.loads(line)
@@ -192,11 +192,11 @@ def truncate_log(log: Path, update: int, key: str = "update", rename: dict | Non
         if row.get(key, 0) > update:
             dropped += 1
         elif rename and rename.keys() & row.keys():
-            kept.append(json.dumps(_renamed(row, rename)))
-            renamed = True
+            kept.append(json.dumps(renamed(row, rename)))
+            rewritten = True
         else:
             kept.append(line)
-    if dropped or renamed:
+    if dropped or rewritten:
         tmp = log.with_suffix(".tmp")
         tmp.write_text("".join(x + "\n" for x in kept))
         os.replace(tmp, log)

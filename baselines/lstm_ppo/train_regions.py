@@ -28,7 +28,8 @@ import torch
 
 from factorynav.baselines.lstm_ppo.agent import MODELS_DIR
 from factorynav.baselines.lstm_ppo.model import NetConfig
-from factorynav.baselines.lstm_ppo.train import TrainConfig, checkpoint_state, config_from_dict, load_checkpoint
+from factorynav.baselines.lstm_ppo.train import (OLD_CHECK_KEYS, TrainConfig, checkpoint_state, config_from_dict,
+                                                 load_checkpoint, renamed)
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks.episodes import task_id_for_region
 
@@ -149,7 +150,9 @@ def export_model(run_dir: Path, name: str, task: str, out_dir: Path = MODELS_DIR
                out_dir / f"{name}.pt")
     logs = out_dir / name
     logs.mkdir(exist_ok=True)
-    (logs / "log.jsonl").write_text((run_dir / "log.jsonl").read_text())
+    # the log under today's key names, as a resumed run would have it (OLD_CHECK_KEYS)
+    rows = [json.loads(x) for x in (run_dir / "log.jsonl").read_text().splitlines() if x.strip()]
+    (logs / "log.jsonl").write_text("".join(json.dumps(renamed(r, OLD_CHECK_KEYS)) + "\n" for r in rows))
     (logs / "episodes.jsonl").write_text("".join(json.dumps(h) + "\n" for h in last_state["history"]))
     run_cfg = json.loads((run_dir / "config.json").read_text())
     meta = dict(task=cfg.task, seed=cfg.seed, init_from=cfg.init_from, code_revision=run_cfg.get("code_revision"),

@@ -42,8 +42,10 @@ def read_checks(folder: str | Path, episodes: int | None = None) -> dict:
             if i == len(lines):  # a run still writing its last row
                 break
             raise CheckLogError(f"{log}:{i} is not a JSON row") from None
+        if not isinstance(row, dict):
+            continue
         for key, split in CHECK_KEYS.items():
-            if isinstance(row, dict) and row.get(key) is not None:
+            if row.get(key) is not None:
                 if not isinstance(row.get("env_steps"), int):
                     raise CheckLogError(f"{log}:{i} has a check ({key}) but no env_steps count")
                 checks.append((row["env_steps"], float(row[key])))

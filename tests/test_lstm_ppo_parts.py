@@ -300,6 +300,48 @@ def test_extra_training_targets_keep_the_splits_spacing_from_every_split_and_say
         assert says in capsys.readouterr().err
 
 
+def test_extra_starts_drive_to_the_training_targets_only_and_bad_values_are_refused(capsys):
+    import math
+
+    import pytest
+
+    from factorynav.baselines.lstm_ppo import curriculum
+    from factorynav.baselines.lstm_ppo.train import parse_config
+    from factorynav.tasks import episodes as ep
+    from factorynav.tasks import factory_plan as fp
+    from factorynav.tasks.occupancy import occupancy_for
+
+    base = ep.load()
+    occ = occupancy_for(base["generation"]["plan_seed"])
+    g = ep.GenerationConfig()
+    extra = curriculum.extra_start_poses(base, occ, 2, 12)
+    assert extra == curriculum.extra_start_poses(base, occ, 2, 12) and len(extra) == 12
+    own = [tuple(s[:2]) for s in base["starts"]["2"]]
+    for i, (x, y, yaw) in enumerate(extra):
+        assert fp.region_of(x, y) == 2 and occ.clearance_at(x, y) >= g.start_clearance and -math.pi <= yaw <= math.pi
+        assert occ.component_of(x, y) == ep.reachable_component(occ)
+        assert min(math.dist((x, y), p) for p in own + [e[:2] for e in extra[:i]]) >= 3.0
+    with pytest.raises(ValueError, match=r"extra_starts=500 does not fit region 1"):
+        curriculum.extra_start_poses(base, occ, 1, 500)
+    plain = curriculum.region_curriculum(2)["tasks"]["FactoryNav-Region2-v0"]
+    more = curriculum.region_curriculum(2, extra_starts=12)["tasks"]["FactoryNav-Region2-v0"]
+    full = [e for e in more["train"] if "-cur-" in e["episode_id"] and e["start"] in [list(p) for p in extra]]
+    assert len(full) >= 12 * 20  # each new start reaches most of the 40 targets
+    train_ids = {t["id"] for t in base["targets"]["2"]["train"]}
+    assert {e["target_id"] for e in more["train"] if "-cur-" in e["episode_id"]} == train_ids
+    assert more["validation"] == plain["validation"] and len(more["train"]) > 1.5 * len(plain["train"])
+    assert curriculum.curriculum_file_name(extra_starts=12) == "training_episodes_starts12.json"
+    assert curriculum.curriculum_file_name() == "training_episodes.json"
+    for argv, says in ((["--extra-starts", "-1"], "whole number >= 0"),
+                       (["--extra-starts", "500"], "does not fit region 1"),
+                       (["--extra-starts", "3", "--task", "FactoryNav-Full-v0"], "takes a region task"),
+                       (["--extra-starts", "3", "--channel-curriculum", "false"], "--channel-curriculum true")):
+        with pytest.raises(SystemExit):
+            parse_config(argv)
+        assert says in capsys.readouterr().err
+    assert parse_config(["--extra-starts", "5", "--task", "FactoryNav-Region2-v0"]).extra_starts == 5
+
+
 def test_truncation_bootstrap_only_where_the_time_limit_cut():
     from factorynav.baselines.lstm_ppo.train import truncation_bootstrap
 

@@ -79,6 +79,7 @@ class DaggerConfig:
     target_jitter: float = 0.0  # m, > 0: fit each episode's target input as if its target were up to this far off (`jittered_targets`)
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     extra_targets: int = 0  # a study, not the benchmark's protocol: this many targets beyond the 40 (`curriculum.extra_training_targets`)
+    extra_starts: int = 0  # this many start poses beyond the region's 10, to the same training targets (`curriculum.extra_start_poses`)
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
     aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
@@ -326,11 +327,11 @@ def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
     region = _task_region(cfg.task)
     if region is None:
         return None
-    # one file per target set, so a resume with another --extra-targets never reuses a stale one
-    path = run_dir / ("training_episodes.json" if not cfg.extra_targets else f"training_episodes_extra{cfg.extra_targets}.json")
+    path = run_dir / curriculum.curriculum_file_name(cfg.extra_targets, cfg.extra_starts)
     if not path.exists():
         curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share,
-                                                      extra_targets=cfg.extra_targets), path)
+                                                      extra_targets=cfg.extra_targets,
+                                                      extra_starts=cfg.extra_starts), path)
     return str(path)
 
 
@@ -634,23 +635,6 @@ def config_from_dict(d: dict) -> DaggerConfig:
     return DaggerConfig(**d)
 
 
-def _check_extra_targets(p: argparse.ArgumentParser, cfg: DaggerConfig) -> None:
-    from factorynav.baselines.lstm_ppo import curriculum
-    from factorynav.tasks import episodes as ep
-    from factorynav.tasks.occupancy import occupancy_for
-
-    region = _task_region(cfg.task)
-    if region is None or cfg.episodes_path:
-        got = f"--episodes-path {cfg.episodes_path}" if cfg.episodes_path else f"--task {cfg.task}"
-        p.error("--extra-targets adds targets to a region task's own curriculum; it takes a region task "
-                f"(FactoryNav-Region1-v0 ... Region4-v0) and no --episodes-path, got {got}")
-    base = ep.load()
-    try:
-        curriculum.extra_training_targets(base, occupancy_for(base["generation"]["plan_seed"]), region, cfg.extra_targets)
-    except ValueError as e:
-        p.error(str(e))
-
-
 def main(argv=None) -> None:
     from factorynav.baselines.lstm_ppo.train import _flag
 
@@ -686,10 +670,13 @@ def main(argv=None) -> None:
     if (ship_after or ship_only) and cfg.extra_targets:
         p.error("--ship copies into the benchmark's models, which train on the training targets only; "
                 "a run with --extra-targets is a study and is kept as a record (`ship(run_dir, models_dir)`)")
-    if cfg.extra_targets < 0:
-        p.error(f"--extra-targets must be >= 0 (0: the training targets only), got {cfg.extra_targets}")
-    if cfg.extra_targets:
-        _check_extra_targets(p, cfg)
+    from factorynav.baselines.lstm_ppo import curriculum
+
+    try:
+        curriculum.check_extra_options(cfg.task, _task_region(cfg.task), cfg.episodes_path, cfg.extra_targets,
+                                       cfg.extra_starts)
+    except ValueError as e:
+        p.error(str(e))
     if not ship_only:
         train(cfg)
     if ship_after or ship_only:

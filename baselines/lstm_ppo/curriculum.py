@@ -13,6 +13,10 @@ training episodes are the region's training targets *plus* those channel jobs:
   steps ended in collisions and 9 % in arrivals);
 * the channel episodes are repeated so that they are `channel_share` of what is sampled (a
   quarter by default, as the shipped models were trained);
+* optionally (`extra_starts` N, inside the protocol: only training targets are driven to) N more
+  start poses drawn by the episodes file's start rule (clearance, 3 m spacing) with a
+  random heading: the same 40 targets approached from N more places, so the model
+  meets the region's corners from more sides than the 10 starts' routes pass them;
 * optionally (`extra_targets` N, a study of how success on new targets grows with the number of
   training targets, not the benchmark's protocol): N more targets drawn by the episodes file's own
   rule (clearance, spacing) and kept as far from *every* split's targets as those are from each
@@ -40,6 +44,7 @@ ENTRY_DEPTH_M = 1.0
 ENTRY_YAW_JITTER = (-0.4, 0.0, 0.4)
 CHANNEL_SHARE = 0.25
 EXTRA_TARGETS_STREAM = 3  # the rng stream of extra targets, apart from the episodes file's own draws
+EXTRA_STARTS_STREAM = 4
 EXTRA_TARGET_TRIES = 40000
 
 
@@ -76,16 +81,66 @@ def extra_training_targets(base: dict, occ, region: int, n: int) -> list[tuple[f
     return [(x, y, f"R{region}-X{k:02d}") for k, (x, y) in enumerate(pts)]
 
 
+def extra_start_poses(base: dict, occ, region: int, n: int) -> list[tuple[float, float, float]]:
+    """n start poses beyond the region's 10, placed by the episodes file's start rule (clearance,
+    3 m apart and from the 10) with a uniform heading; the same n always gives the same poses.
+    Unlike the 10 they may lie near a target of any split: a start is only where a training
+    episode begins, and the curriculum drops episodes shorter than 1.5 m."""
+    g = ep.GenerationConfig(**base["generation"])
+    starts = [tuple(s[:2]) for s in base["starts"][str(region)]]
+    rng = np.random.default_rng([g.seed, region, EXTRA_STARTS_STREAM])
+    try:
+        pts = ep.sample_points(rng, occ, fp.REGION_BY_INDEX[region], n, g.start_clearance, 3.0,
+                               keep_away=[(starts, 3.0)],
+                               main_component=ep.reachable_component(occ), tries=EXTRA_TARGET_TRIES)
+    except RuntimeError as e:
+        raise ValueError(f"extra_starts={n} does not fit region {region} at the starts' spacing (3 m): {e}") from None
+    yaws = rng.uniform(-math.pi, math.pi, size=n)
+    return [(x, y, round(float(a), 4)) for (x, y), a in zip(pts, yaws)]
+
+
+def check_extra_options(task: str, region: int | None, episodes_path: str | None, extra_targets: int = 0,
+                        extra_starts: int = 0) -> None:
+    """A command line's --extra-targets / --extra-starts, checked before any training starts: a
+    ValueError that says what was wrong and what is accepted."""
+    given = [f"--{name.replace('_', '-')} {n}" for name, n in (("extra_targets", extra_targets),
+                                                               ("extra_starts", extra_starts)) if n]
+    for name, n in (("extra_targets", extra_targets), ("extra_starts", extra_starts)):
+        if not (isinstance(n, int) and n >= 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be a whole number >= 0 (0: the split's own), got {n!r}")
+    if not given:
+        return
+    if region is None or episodes_path:
+        got = f"--episodes-path {episodes_path}" if episodes_path else f"--task {task}"
+        raise ValueError(f"{' and '.join(given)}: adds to a region task's own curriculum, so it takes a region task "
+                         f"(FactoryNav-Region1-v0 ... Region4-v0) and no --episodes-path, got {got}")
+    base = ep.load()
+    occ = occupancy_for(base["generation"]["plan_seed"])
+    if extra_targets:
+        extra_training_targets(base, occ, region, extra_targets)
+    if extra_starts:
+        extra_start_poses(base, occ, region, extra_starts)
+
+
+def curriculum_file_name(extra_targets: int = 0, extra_starts: int = 0) -> str:
+    """One file per curriculum, so a resume with other options never reuses a stale one."""
+    tags = (f"_extra{extra_targets}" if extra_targets else "") + (f"_starts{extra_starts}" if extra_starts else "")
+    return f"training_episodes{tags}.json"
+
+
 def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_share: float = CHANNEL_SHARE,
-                      extra_targets: int = 0) -> dict:
+                      extra_targets: int = 0, extra_starts: int = 0) -> dict:
     if not 0 < channel_share < 1:
         raise ValueError(f"channel_share must lie strictly between 0 and 1, got {channel_share}")
-    if not (isinstance(extra_targets, int) and extra_targets >= 0):
-        raise ValueError(f"extra_targets must be a whole number >= 0 (0: the training targets only), got {extra_targets!r}")
+    for name, n in (("extra_targets", extra_targets), ("extra_starts", extra_starts)):
+        if not (isinstance(n, int) and n >= 0):
+            raise ValueError(f"{name} must be a whole number >= 0 (0: the split's own), got {n!r}")
     base = ep.load(base_path)
     occ = occupancy_for(base["generation"]["plan_seed"])
     task_id = ep.task_id_for_region(region)
     starts = [tuple(s) for s in base["starts"][str(region)]]
+    if extra_starts:
+        starts += extra_start_poses(base, occ, region, extra_starts)
     entries = [p for c in region_channels(region) for p in entry_poses(c, region)]
     targets = [(*t["xy"], t["id"]) for t in base["targets"][str(region)]["train"]]
     if extra_targets:
@@ -117,7 +172,8 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_s
     repeat = max(1, round(channel_share / (1 - channel_share) * len(plain) / len(channel)))
     train = plain + [dict(r, episode_id=f"{r['episode_id']}-rep{k}") for k in range(repeat) for r in channel]
     tasks = {task_id: {"train": train, "validation": ep.episodes_for(task_id, "validation", base_path)}}
-    extra = f" + {extra_targets} extra targets" if extra_targets else ""
+    extra = (f" + {extra_targets} extra targets" if extra_targets else "") + (
+        f", {extra_starts} extra starts" if extra_starts else "")
     return ep.derive(base, tasks, purpose=f"lstm_ppo training curriculum for region {region}: training "
                      f"targets{extra} + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes)")
 

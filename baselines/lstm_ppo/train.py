@@ -79,6 +79,7 @@ class TrainConfig:
     episodes_path: str | None = None  # default: the region's channel curriculum (curriculum.py), held-out unchanged
     channel_curriculum: bool = True
     channel_share: float = 0.25  # of sampled training episodes that are channel jobs (curriculum.py)
+    extra_starts: int = 0  # start poses beyond the region's 10, to the same training targets (curriculum.py)
     init_from: str | None = None  # start from another run's weights (e.g. region 1's best.pt); not its optimizer
     # Fine-tuning an imitation-learned model (init_from a DAgger model): its critic and log-std were
     # never trained, so first fit the value head alone on frozen features, and set the std explicitly.
@@ -532,9 +533,10 @@ def _training_episodes(cfg: TrainConfig, run_dir: Path) -> str | None:
         return None  # the full map: its own training episodes already cross the channels
     from factorynav.baselines.lstm_ppo import curriculum
 
-    path = run_dir / "training_episodes.json"
+    path = run_dir / curriculum.curriculum_file_name(extra_starts=cfg.extra_starts)
     if not path.exists():
-        curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share), path)
+        curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share,
+                                                      extra_starts=cfg.extra_starts), path)
     return str(path)
 
 
@@ -600,7 +602,16 @@ def parse_config(argv=None) -> TrainConfig:
     args = vars(p.parse_args(argv))
     try:
         net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in net_fields})
-        return TrainConfig(**args, net=net)
+        cfg = TrainConfig(**args, net=net)
+        if cfg.extra_starts and not cfg.channel_curriculum:
+            raise ValueError(f"--extra-starts {cfg.extra_starts} adds to the channel curriculum; "
+                             "it takes --channel-curriculum true")
+        from factorynav.baselines.lstm_ppo import curriculum
+        from factorynav.tasks.registration import TASKS
+
+        region = TASKS[cfg.task].region if cfg.task in TASKS else None
+        curriculum.check_extra_options(cfg.task, region, cfg.episodes_path, extra_starts=cfg.extra_starts)
+        return cfg
     except ValueError as e:
         p.error(str(e))
 

@@ -64,8 +64,7 @@ def _episodes_per_check(folder: Path) -> int:
                 return int(cfg[option])
     if (folder / "meta.json").is_file():
         meta = json.loads((folder / "meta.json").read_text())
-        # DAgger keeps each stretch's command; PPO one command (its stretches name code revisions)
-        commands = [c for c in meta.get("stretches", []) if isinstance(c, str)] or [meta.get("command", "")]
+        commands = meta.get("commands") or [meta.get("command", "")]  # DAgger: each stretch's command
         counts = {_episodes_option(c) for c in commands} - {None}
         if len(counts) == 1:
             return counts.pop()

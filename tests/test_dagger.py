@@ -370,7 +370,7 @@ def test_tiny_dagger_run_trains_resumes_and_ships(tmp_path, capsys, monkeypatch)
     assert best["state"]["best_validation"] in (0.0, 1 / 3, 2 / 3, 1.0)
     meta = dagger.ship(tmp_path / "run", tmp_path / "models")
     assert meta["validation_episodes_at_best"] == 3 and "--validation-episodes 3" in meta["command"]
-    assert len(meta["stretches"]) == 2 and meta["stretches"][-1] == meta["command"]  # both stretches' commands
+    assert len(meta["commands"]) == 2 and meta["commands"][-1] == meta["command"]  # both stretches' commands
     assert "(3 ep.)" in (tmp_path / "models" / "README.md").read_text()
     # a fresh student fitted on the finished run's whole pool (mirror-augmented) ships with that run's budget
     from factorynav.baselines.dagger import refit

@@ -47,7 +47,7 @@ def test_episodes_per_check_come_from_the_config_or_the_trainers_command(tmp_pat
     assert read_checks(shipped_ppo)["episodes"] == 20
     stretches = ["python -m factorynav.baselines.dagger.train --rounds 15",
                  "python -m factorynav.baselines.dagger.train --rounds 31 --validation-episodes 100"]
-    mixed = _run(tmp_path / "mixed", checks, meta={"command": stretches[-1], "stretches": stretches})
+    mixed = _run(tmp_path / "mixed", checks, meta={"command": stretches[-1], "commands": stretches})
     with pytest.raises(CheckLogError, match=r"checked on \[50, 100\] episodes each; give --episodes"):
         read_checks(mixed)
     assert read_checks(mixed, episodes=100)["episodes"] == 100

@@ -549,11 +549,13 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     else:
         command = f"python -m factorynav.baselines.dagger.train {options}"
     # a run resumed in stretches with other options keeps every stretch's command, first first
+    # (`commands`; before 2026-12-21 `stretches`, the name PPO's meta gives its list of code revisions)
     previous = json.loads((logs / "meta.json").read_text()) if (logs / "meta.json").is_file() else {}
     same_run = (previous.get("task"), previous.get("seed")) == (cfg.task, cfg.seed)
-    stretches = previous.get("stretches", [previous["command"]]) if same_run and "command" in previous else []
-    stretches += [] if command in stretches else [command]
-    meta = dict(recipe="dagger", task=cfg.task, seed=cfg.seed, command=command, stretches=stretches,
+    earlier = previous.get("commands") or previous.get("stretches") or [previous.get("command")]
+    commands = [c for c in earlier if isinstance(c, str)] if same_run else []
+    commands += [] if command in commands else [command]
+    meta = dict(recipe="dagger", task=cfg.task, seed=cfg.seed, command=command, commands=commands,
                 code_revision=code_revision(), best_round=best["update"],
                 validation_success_at_best=best["state"]["best_validation"],
                 validation_episodes_at_best=best["state"].get("validation_episodes", 50),
@@ -589,7 +591,7 @@ def write_models_readme(models_dir: Path) -> Path:
         "| model | task | seed | rounds | env steps | expert labels | wall time | best round | "
         "validation success at best | code |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---|", *rows, "", "Commands:", "",
-        *[f"    {c}" for m in metas.values() for c in m.get("stretches", [m["command"]])], ""])
+        *[f"    {c}" for m in metas.values() for c in m.get("commands", [m["command"]])], ""])
     path = Path(models_dir) / "README.md"
     path.write_text(text)
     return path

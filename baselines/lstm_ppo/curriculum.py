@@ -103,11 +103,9 @@ def check_extra_options(task: str, region: int | None, episodes_path: str | None
                         extra_starts: int = 0) -> None:
     """A command line's --extra-targets / --extra-starts, checked before any training starts: a
     ValueError that says what was wrong and what is accepted."""
+    _check_counts(extra_targets, extra_starts, flags=True)
     given = [f"--{name.replace('_', '-')} {n}" for name, n in (("extra_targets", extra_targets),
                                                                ("extra_starts", extra_starts)) if n]
-    for name, n in (("extra_targets", extra_targets), ("extra_starts", extra_starts)):
-        if not (isinstance(n, int) and n >= 0):
-            raise ValueError(f"--{name.replace('_', '-')} must be a whole number >= 0 (0: the split's own), got {n!r}")
     if not given:
         return
     if region is None or episodes_path:
@@ -122,6 +120,13 @@ def check_extra_options(task: str, region: int | None, episodes_path: str | None
         extra_start_poses(base, occ, region, extra_starts)
 
 
+def _check_counts(extra_targets, extra_starts, flags: bool = False) -> None:
+    for name, n in (("extra_targets", extra_targets), ("extra_starts", extra_starts)):
+        if not (isinstance(n, int) and n >= 0):
+            shown = f"--{name.replace('_', '-')}" if flags else name
+            raise ValueError(f"{shown} must be a whole number >= 0 (0: none beyond the episodes file's), got {n!r}")
+
+
 def curriculum_file_name(extra_targets: int = 0, extra_starts: int = 0) -> str:
     """One file per curriculum, so a resume with other options never reuses a stale one."""
     tags = (f"_extra{extra_targets}" if extra_targets else "") + (f"_starts{extra_starts}" if extra_starts else "")
@@ -132,9 +137,7 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_s
                       extra_targets: int = 0, extra_starts: int = 0) -> dict:
     if not 0 < channel_share < 1:
         raise ValueError(f"channel_share must lie strictly between 0 and 1, got {channel_share}")
-    for name, n in (("extra_targets", extra_targets), ("extra_starts", extra_starts)):
-        if not (isinstance(n, int) and n >= 0):
-            raise ValueError(f"{name} must be a whole number >= 0 (0: the split's own), got {n!r}")
+    _check_counts(extra_targets, extra_starts)
     base = ep.load(base_path)
     occ = occupancy_for(base["generation"]["plan_seed"])
     task_id = ep.task_id_for_region(region)

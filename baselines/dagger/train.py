@@ -313,18 +313,13 @@ def _payload(net, opt, cfg, state, rng, average=None, scan=None) -> dict:
                 torch_rng=torch.get_rng_state(), recipe="dagger")
 
 
-def _task_region(task: str) -> int | None:
-    from factorynav.tasks.registration import TASKS
-
-    return TASKS[task].region if task in TASKS else None
-
-
 def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
     if cfg.episodes_path:
         return cfg.episodes_path
     from factorynav.baselines.lstm_ppo import curriculum
+    from factorynav.baselines.lstm_ppo.agent import task_region
 
-    region = _task_region(cfg.task)
+    region = task_region(cfg.task)
     if region is None:
         return None
     path = run_dir / curriculum.curriculum_file_name(cfg.extra_targets, cfg.extra_starts)
@@ -675,8 +670,7 @@ def main(argv=None) -> None:
     from factorynav.baselines.lstm_ppo import curriculum
 
     try:
-        curriculum.check_extra_options(cfg.task, _task_region(cfg.task), cfg.episodes_path, cfg.extra_targets,
-                                       cfg.extra_starts)
+        curriculum.check_extra_options(cfg.task, cfg.episodes_path, cfg.extra_targets, cfg.extra_starts)
     except ValueError as e:
         p.error(str(e))
     if not ship_only:

@@ -99,10 +99,12 @@ def extra_start_poses(base: dict, occ, region: int, n: int) -> list[tuple[float,
     return [(x, y, round(float(a), 4)) for (x, y), a in zip(pts, yaws)]
 
 
-def check_extra_options(task: str, region: int | None, episodes_path: str | None, extra_targets: int = 0,
-                        extra_starts: int = 0) -> None:
+def check_extra_options(task: str, episodes_path: str | None, extra_targets: int = 0, extra_starts: int = 0) -> None:
     """A command line's --extra-targets / --extra-starts, checked before any training starts: a
     ValueError that says what was wrong and what is accepted."""
+    from factorynav.baselines.lstm_ppo.agent import task_region  # the agent module loads torch
+
+    region = task_region(task)
     _check_counts(extra_targets, extra_starts, flags=True)
     given = [f"--{name.replace('_', '-')} {n}" for name, n in (("extra_targets", extra_targets),
                                                                ("extra_starts", extra_starts)) if n]

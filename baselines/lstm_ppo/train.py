@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
+from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent, task_region
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.baselines.lstm_ppo.recurrent_batches import (chunk_starts, compute_gae, gather, gather_state,
                                                    minibatches)
@@ -526,9 +526,7 @@ def truncation_bootstrap(reward: torch.Tensor, next_value: torch.Tensor, truncat
 def _training_episodes(cfg: TrainConfig, run_dir: Path) -> str | None:
     if cfg.episodes_path or not cfg.channel_curriculum:
         return cfg.episodes_path
-    from factorynav.tasks.registration import TASKS
-
-    region = TASKS[cfg.task].region if cfg.task in TASKS else None
+    region = task_region(cfg.task)
     if region is None:
         return None  # the full map: its own training episodes already cross the channels
     from factorynav.baselines.lstm_ppo import curriculum
@@ -607,10 +605,8 @@ def parse_config(argv=None) -> TrainConfig:
             raise ValueError(f"--extra-starts {cfg.extra_starts} adds to the channel curriculum; "
                              "it takes --channel-curriculum true")
         from factorynav.baselines.lstm_ppo import curriculum
-        from factorynav.tasks.registration import TASKS
 
-        region = TASKS[cfg.task].region if cfg.task in TASKS else None
-        curriculum.check_extra_options(cfg.task, region, cfg.episodes_path, extra_starts=cfg.extra_starts)
+        curriculum.check_extra_options(cfg.task, cfg.episodes_path, extra_starts=cfg.extra_starts)
         return cfg
     except ValueError as e:
         p.error(str(e))

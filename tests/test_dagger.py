@@ -539,6 +539,15 @@ def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its
     assert LSTMPPOAgent(checkpoint=str(tmp_path / "models" / "region2.pt")).checkpoint_hash
     assert fine_tune.main(["--regions", "9", "--ship-only"]) == 2
     assert "unknown regions [9]" in capsys.readouterr().err
+    # fine-tuning with squashed draws: the parent's network, the std in the units that needs
+    tanh = TrainConfig(**fine_tune.run_config(2, tmp_path / "ft_tanh", action_dist="tanh_gaussian", **tiny)).net
+    assert (tanh.action_dist, tanh.std_units) == ("tanh_gaussian", "normalised")
+    assert dataclasses.replace(tanh, action_dist="clipped_gaussian", std_units="physical") == TrainConfig(**cfg).net
+    with pytest.raises(ValueError, match="action_dist must be one of"):
+        fine_tune.run_config(2, tmp_path / "ft_tanh", action_dist="beta")
+    with pytest.raises(SystemExit):
+        fine_tune.main(["--regions", "2", "--action-dist", "beta"])
+    assert "invalid choice: 'beta'" in capsys.readouterr().err
 
 
 @contextlib.contextmanager

@@ -617,3 +617,21 @@ def test_init_from_may_switch_the_action_distribution_but_not_the_network(tmp_pa
         else:
             with pytest.raises(ValueError, match="has network"):
                 _start_or_resume(cfg, tmp_path / "run_wider", net, opt)
+    # a parent with its std in physical units (as the DAgger models): the units may change only
+    # where the log-std is set anew, since the learnt one would mean something else in the new units
+    physical = dataclasses.replace(small, std_units="physical")
+    torch.save(dict(model=parent.state_dict(), config=dict(task="FactoryNav-Region4-v0", net=dataclasses.asdict(physical)),
+                    update=3, state=dict(global_step=1000)), tmp_path / "physical.pt")
+    tanh = dataclasses.replace(small, action_dist="tanh_gaussian")
+    for log_std, ok in ((-1.6, True), (None, False)):
+        cfg = TrainConfig(task="FactoryNav-Region4-v0", init_from=str(tmp_path / "physical.pt"), net=tanh,
+                          fine_tune_log_std=log_std)
+        net = LocalRegionNet(tanh)
+        opt = torch.optim.Adam(net.parameters())
+        if ok:
+            _start_or_resume(cfg, tmp_path / "run_units", net, opt)
+            assert torch.allclose(net.log_std, torch.full_like(net.log_std, -1.6))
+            assert torch.equal(net.state_dict()["mean.weight"], parent.state_dict()["mean.weight"])
+        else:
+            with pytest.raises(ValueError, match="has network"):
+                _start_or_resume(cfg, tmp_path / "run_units_kept", net, opt)

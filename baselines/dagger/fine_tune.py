@@ -20,6 +20,7 @@ but the task's observation. `best.pt` is the best validation check (50 episodes)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import sys
@@ -28,6 +29,7 @@ from pathlib import Path
 import torch
 
 from factorynav import shipped
+from factorynav.baselines.lstm_ppo.model import ACTION_DISTRIBUTIONS, NetConfig
 from factorynav.tasks import factory_plan as fp
 from factorynav.tasks.episodes import task_id_for_region
 
@@ -37,8 +39,11 @@ FINE_TUNE = dict(fine_tune_log_std=-1.6, critic_warmup_updates=10, lr=5e-5, tota
                  eval_episodes=50, patience=6, min_env_steps=40_000, wandb_mode="disabled")
 
 
-def run_config(region: int, run_root: Path, seed: int | None = None, **overrides) -> dict:
-    """The TrainConfig fields of region `region`'s fine-tuning run; copies its parent in on first use."""
+def run_config(region: int, run_root: Path, seed: int | None = None, action_dist: str = "clipped_gaussian",
+               **overrides) -> dict:
+    """The TrainConfig fields of region `region`'s fine-tuning run; copies its parent in on first use.
+    `action_dist` "tanh_gaussian" fine-tunes the parent's network with draws squashed instead of
+    clipped (no bias at the action bounds); its std is then in normalised units."""
     run_dir = Path(run_root) / f"region{region}"
     parent = shipped.models(PARENT_RECIPE) / f"region{region}.pt"
     parent_meta = shipped.models(PARENT_RECIPE) / f"region{region}" / "meta.json"
@@ -48,6 +53,13 @@ def run_config(region: int, run_root: Path, seed: int | None = None, **overrides
     if not (run_dir / "parent.pt").exists():  # a resumed run keeps the parent it started from
         shutil.copyfile(parent, run_dir / "parent.pt")
         shutil.copyfile(parent_meta, run_dir / "parent_meta.json")
+    if action_dist not in ACTION_DISTRIBUTIONS:
+        raise ValueError(f"action_dist must be one of {list(ACTION_DISTRIBUTIONS)}, got {action_dist!r}")
+    if action_dist != "clipped_gaussian":
+        from factorynav.baselines.lstm_ppo.train import load_checkpoint
+
+        net = NetConfig(**load_checkpoint(run_dir / "parent.pt")["config"]["net"])
+        overrides["net"] = dataclasses.replace(net, action_dist=action_dist, std_units="normalised")
     return dict(FINE_TUNE, **overrides, task=task_id_for_region(region), seed=region if seed is None else seed,
                 init_from=str(run_dir / "parent.pt"), run_dir=str(run_dir))
 
@@ -160,6 +172,9 @@ def main(argv=None) -> int:
                    "and print it (ships nothing)")
     p.add_argument("--workers", type=int, default=2, help="evaluation processes of the validation gate")
     p.add_argument("--lr", type=float, default=FINE_TUNE["lr"], help=f"learning rate (default {FINE_TUNE['lr']})")
+    p.add_argument("--action-dist", choices=ACTION_DISTRIBUTIONS, default="clipped_gaussian",
+                   help="the policy's action distribution while fine-tuning (default clipped_gaussian, as the "
+                        "shipped runs; tanh_gaussian squashes the draws instead of clipping them)")
     args = p.parse_args(argv)
     if not args.lr > 0:
         p.error(f"--lr must be a positive number, got {args.lr}")
@@ -172,7 +187,7 @@ def main(argv=None) -> int:
             from factorynav.baselines.lstm_ppo.train import TrainConfig, train
 
             for r in regions:  # one after another: each run already keeps two env processes busy
-                train(TrainConfig(**run_config(r, Path(args.run_root), lr=args.lr)))
+                train(TrainConfig(**run_config(r, Path(args.run_root), lr=args.lr, action_dist=args.action_dist)))
         if args.ship or args.ship_only or args.gate_only:
             for r in regions:
                 gate = validation_gate(r, Path(args.run_root), workers=args.workers)

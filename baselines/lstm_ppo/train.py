@@ -388,8 +388,12 @@ def _start_or_resume(cfg: "TrainConfig", run_dir: Path, net, opt):
               + (f"; {dropped} log rows after it dropped" if dropped else ""), flush=True)
     elif cfg.init_from:
         init = load_checkpoint(cfg.init_from)
-        # the action distribution may change: both have the same weights and the same greedy action
-        if dataclasses.replace(NetConfig(**init["config"]["net"]), action_dist=cfg.net.action_dist) != cfg.net:
+        # the action distribution may change: both have the same weights and the same greedy action;
+        # so may the std's units when the log-std is set anew, since its learnt value is then dropped
+        free = dict(action_dist=cfg.net.action_dist)
+        if cfg.fine_tune_log_std is not None:
+            free["std_units"] = cfg.net.std_units
+        if dict(dataclasses.asdict(NetConfig(**init["config"]["net"])), **free) != dataclasses.asdict(cfg.net):
             raise ValueError(f"--init-from {cfg.init_from} has network {init['config']['net']}, "
                              f"this run {dataclasses.asdict(cfg.net)}")
         net.load_state_dict(init["model"])

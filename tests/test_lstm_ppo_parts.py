@@ -402,10 +402,10 @@ def test_geodesic_shaping_telescopes_and_leaves_the_observation_alone():
     included) are the plain env's, step for step."""
     import math
 
-    from factorynav.baselines.lstm_ppo.shaping import GeodesicShaping
+    from factorynav.baselines.lstm_ppo.shaping import PotentialShaping
     from factorynav.tasks import make_env
 
-    shaped, plain = GeodesicShaping(make_env("FactoryNav-Region1-v0"), gamma=1.0), make_env("FactoryNav-Region1-v0")
+    shaped, plain = PotentialShaping(make_env("FactoryNav-Region1-v0"), gamma=1.0), make_env("FactoryNav-Region1-v0")
     o1, i1 = shaped.reset(seed=0, options={"episode_index": 3})
     o2, _ = plain.reset(seed=0, options={"episode_index": 3})
     assert i1["eq2_reward"] == 0.0
@@ -426,20 +426,58 @@ def test_geodesic_shaping_telescopes_and_leaves_the_observation_alone():
     assert added == pytest.approx((0.0 if term else shaped._phi) - phi0, abs=1e-6)
     assert abs(added) > 0.1  # the shaping did something
     with pytest.raises(ValueError, match="gamma"):
-        GeodesicShaping(plain, gamma=0.0)
+        PotentialShaping(plain, gamma=0.0)
     shaped.close()
+    plain.close()
+
+
+def test_clearance_shaping_costs_closeness_at_once_refunds_it_at_the_end_and_bad_values_are_refused():
+    """Driving straight into the room: Phi is 0 with a gap above the margin and -w per metre below
+    it; the added terms telescope (gamma = 1) to -Phi(start), a collision's last step included."""
+    from factorynav.baselines.lstm_ppo.shaping import PotentialShaping
+    from factorynav.baselines.lstm_ppo.train import TrainConfig, parse_config
+    from factorynav.tasks import make_env
+
+    env = PotentialShaping(make_env("FactoryNav-Region1-v0"), gamma=1.0, geodesic=False, clearance_shaping=4.0,
+                           clearance_margin=0.5)
+    env.reset(seed=0, options={"episode_index": 0})
+    phi0, added, phis = env._phi, 0.0, []
+    for _ in range(400):
+        _, r, term, trunc, info = env.step(np.array([0.8, 0.0], np.float32))
+        added += r - info["eq2_reward"]
+        base = env.unwrapped
+        gap = float(base.occupancy.clearance_at(*base.robot_pose[0, :2].tolist())) - base.occupancy.robot_radius
+        phis.append(env._phi)
+        if not term:
+            assert env._phi == pytest.approx(-4.0 * max(0.0, 0.5 - gap))
+        if term or trunc:
+            break
+    assert term and info["collision"]  # straight ahead meets something
+    assert min(phis[:-1]) < -0.5  # it was told before the body touched
+    assert added == pytest.approx(-phi0, abs=1e-6)
+    env.close()
+    for bad, match in ((dict(clearance_shaping=-1.0), "clearance_shaping must be in"),
+                       (dict(clearance_margin=0.0), "clearance_margin must be"),
+                       (dict(clearance_shaping=float("nan")), "finite number")):
+        with pytest.raises(ValueError, match=match):
+            TrainConfig(**bad)
+    with pytest.raises(SystemExit):
+        parse_config(["--clearance-shaping", "-2"])
+    plain = make_env("FactoryNav-Region1-v0")
+    with pytest.raises(ValueError, match="neither term"):
+        PotentialShaping(plain, gamma=0.99, geodesic=False)
     plain.close()
 
 
 def test_make_vec_env_wraps_every_env_and_refuses_a_non_callable():
     from functools import partial
 
-    from factorynav.baselines.lstm_ppo.shaping import GeodesicShaping
+    from factorynav.baselines.lstm_ppo.shaping import PotentialShaping
     from factorynav.tasks import make_vec_env
 
     with pytest.raises(ValueError, match="env_wrapper"):
         make_vec_env("FactoryNav-Region1-v0", 2, env_wrapper="shaping")
-    envs = make_vec_env("FactoryNav-Region1-v0", 2, env_wrapper=partial(GeodesicShaping, gamma=0.99))
+    envs = make_vec_env("FactoryNav-Region1-v0", 2, env_wrapper=partial(PotentialShaping, gamma=0.99))
     try:
         envs.reset(seed=0, options=[{"episode_index": 3}, {"episode_index": 3}])
         _, reward, _, _, info = envs.step(np.array([[0.5, 0.3], [0.5, 0.3]], np.float32))

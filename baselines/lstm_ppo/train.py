@@ -41,7 +41,7 @@ from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent, task_region
 from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.baselines.lstm_ppo.recurrent_batches import (chunk_starts, compute_gae, gather, gather_state,
                                                    minibatches)
-from factorynav.baselines.lstm_ppo.shaping import GeodesicShaping
+from factorynav.baselines.lstm_ppo.shaping import PotentialShaping, check_clearance_terms
 from factorynav.benchmark.evaluate import run_episode  # imported up front: a long run must not pick up edits
 
 
@@ -66,6 +66,9 @@ class TrainConfig:
     # training reward only: eq. (2) plus gamma*Phi(s') - Phi(s), Phi = c_r (d_euclid - d_geodesic)
     # (shaping.py); the observation's R(t-1) and the logged returns stay eq. (2)
     geodesic_shaping: bool = False
+    # plus -w * max(0, m - gap) in Phi: closeness to obstacles costs at once (shaping.py); 0 = off
+    clearance_shaping: float = 0.0
+    clearance_margin: float = 0.5  # m of free space between the body and an obstacle
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     reward_scale: float = 0.1
@@ -94,6 +97,7 @@ class TrainConfig:
             raise ValueError(f"target_kl {self.target_kl}: a positive approx. KL (e.g. 0.02), or None for no limit")
         if self.anneal_lr and not self.total_env_steps > 0:
             raise ValueError(f"anneal_lr needs a positive total_env_steps, got {self.total_env_steps}")
+        check_clearance_terms(self.clearance_shaping, self.clearance_margin)
 
 
 def _save(path: Path, payload: dict) -> None:
@@ -437,7 +441,8 @@ def train(cfg: TrainConfig) -> dict:
     (run_dir / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), code_revision=revision), indent=1))
 
     env_kw = dict(max_episode_steps=cfg.max_episode_steps, episodes_path=_training_episodes(cfg, run_dir))
-    shaping = partial(GeodesicShaping, gamma=cfg.gamma) if cfg.geodesic_shaping else None
+    shaping = (partial(PotentialShaping, gamma=cfg.gamma, geodesic=cfg.geodesic_shaping, clearance_shaping=cfg.clearance_shaping,
+                       clearance_margin=cfg.clearance_margin) if cfg.geodesic_shaping or cfg.clearance_shaping else None)
     envs = make_vec_env(cfg.task, cfg.num_envs, split="train", env_wrapper=shaping, **env_kw)
     eval_env = make_env(cfg.task, split="validation", **env_kw)
     n_train = len(episode_data.episodes_for(cfg.task, "train", env_kw["episodes_path"] or episode_data.DEFAULT_EPISODES_PATH))
@@ -503,7 +508,7 @@ def train(cfg: TrainConfig) -> dict:
             log_file.flush()
             if wb:
                 wb.log({k: v for k, v in row.items() if v is not None}, step=state["global_step"])
-            print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+            print(json.dumps({k: (float(f"{v:.4g}") if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
             # 5. the checkpoint a killed run resumes from
             if state["update"] % cfg.checkpoint_every == 0:
                 _save(last, _payload(net, opt, cfg, state, rng, sampler_now()))

@@ -44,6 +44,8 @@ def run_config(region: int, run_root: Path, seed: int | None = None, action_dist
     """The TrainConfig fields of region `region`'s fine-tuning run; copies its parent in on first use.
     `action_dist` "tanh_gaussian" fine-tunes the parent's network with draws squashed instead of
     clipped (no bias at the action bounds); its std is then in normalised units."""
+    if action_dist not in ACTION_DISTRIBUTIONS:  # before anything is copied into a run folder
+        raise ValueError(f"action_dist must be one of {list(ACTION_DISTRIBUTIONS)}, got {action_dist!r}")
     run_dir = Path(run_root) / f"region{region}"
     parent = shipped.models(PARENT_RECIPE) / f"region{region}.pt"
     parent_meta = shipped.models(PARENT_RECIPE) / f"region{region}" / "meta.json"
@@ -53,8 +55,6 @@ def run_config(region: int, run_root: Path, seed: int | None = None, action_dist
     if not (run_dir / "parent.pt").exists():  # a resumed run keeps the parent it started from
         shutil.copyfile(parent, run_dir / "parent.pt")
         shutil.copyfile(parent_meta, run_dir / "parent_meta.json")
-    if action_dist not in ACTION_DISTRIBUTIONS:
-        raise ValueError(f"action_dist must be one of {list(ACTION_DISTRIBUTIONS)}, got {action_dist!r}")
     if action_dist != "clipped_gaussian":
         from factorynav.baselines.lstm_ppo.train import load_checkpoint
 

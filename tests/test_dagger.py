@@ -548,6 +548,11 @@ def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its
     with pytest.raises(SystemExit):
         fine_tune.main(["--regions", "2", "--action-dist", "beta"])
     assert "invalid choice: 'beta'" in capsys.readouterr().err
+    # a training value TrainConfig refuses is refused before a run folder is made
+    assert fine_tune.main(["--regions", "2", "--run-root", str(tmp_path / "ft_bad"), "--clearance-shaping", "-1"]) == 2
+    assert "clearance_shaping must be in" in capsys.readouterr().err and not (tmp_path / "ft_bad").exists()
+    cfg = fine_tune.run_config(2, tmp_path / "ft_clear", clearance_shaping=4.0, total_env_steps=1000, min_env_steps=1000)
+    assert (TrainConfig(**cfg).clearance_shaping, cfg["total_env_steps"]) == (4.0, 1000)
 
 
 @contextlib.contextmanager

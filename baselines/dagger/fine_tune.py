@@ -46,22 +46,25 @@ def run_config(region: int, run_root: Path, seed: int | None = None, action_dist
     clipped (no bias at the action bounds); its std is then in normalised units."""
     if action_dist not in ACTION_DISTRIBUTIONS:  # before anything is copied into a run folder
         raise ValueError(f"action_dist must be one of {list(ACTION_DISTRIBUTIONS)}, got {action_dist!r}")
+    from factorynav.baselines.lstm_ppo.train import TrainConfig, load_checkpoint
+
     run_dir = Path(run_root) / f"region{region}"
     parent = shipped.models(PARENT_RECIPE) / f"region{region}.pt"
     parent_meta = shipped.models(PARENT_RECIPE) / f"region{region}" / "meta.json"
     if not parent.is_file() or not parent_meta.is_file():
         raise FileNotFoundError(f"no shipped DAgger model for region {region} ({parent}); ship it first")
+    started_from = run_dir / "parent.pt" if (run_dir / "parent.pt").exists() else parent  # a resumed run keeps its parent
+    if action_dist != "clipped_gaussian":
+        net = NetConfig(**load_checkpoint(started_from)["config"]["net"])
+        overrides["net"] = dataclasses.replace(net, action_dist=action_dist, std_units="normalised")
+    cfg = dict(FINE_TUNE, **overrides, task=task_id_for_region(region), seed=region if seed is None else seed,
+               init_from=str(run_dir / "parent.pt"), run_dir=str(run_dir))
+    TrainConfig(**cfg)  # refuses bad values before anything is copied into a run folder
     run_dir.mkdir(parents=True, exist_ok=True)
-    if not (run_dir / "parent.pt").exists():  # a resumed run keeps the parent it started from
+    if started_from == parent:
         shutil.copyfile(parent, run_dir / "parent.pt")
         shutil.copyfile(parent_meta, run_dir / "parent_meta.json")
-    if action_dist != "clipped_gaussian":
-        from factorynav.baselines.lstm_ppo.train import load_checkpoint
-
-        net = NetConfig(**load_checkpoint(run_dir / "parent.pt")["config"]["net"])
-        overrides["net"] = dataclasses.replace(net, action_dist=action_dist, std_units="normalised")
-    return dict(FINE_TUNE, **overrides, task=task_id_for_region(region), seed=region if seed is None else seed,
-                init_from=str(run_dir / "parent.pt"), run_dir=str(run_dir))
+    return cfg
 
 
 def validation_gate(region: int, run_root: Path, workers: int = 2, episodes: int | None = None) -> dict:
@@ -175,9 +178,20 @@ def main(argv=None) -> int:
     p.add_argument("--action-dist", choices=ACTION_DISTRIBUTIONS, default="clipped_gaussian",
                    help="the policy's action distribution while fine-tuning (default clipped_gaussian, as the "
                         "shipped runs; tanh_gaussian squashes the draws instead of clipping them)")
+    p.add_argument("--total-env-steps", type=int, default=FINE_TUNE["total_env_steps"],
+                   help=f"env steps of each region's run (default {FINE_TUNE['total_env_steps']:,})")
+    p.add_argument("--clearance-shaping", type=float, default=0.0, help="weight W of the clearance term of "
+                   "the training reward's shaping potential (default 0: off; see lstm_ppo/shaping.py)")
+    p.add_argument("--clearance-margin", type=float, default=0.5, help="free space in metres under which the "
+                   "clearance term costs (default 0.5)")
     args = p.parse_args(argv)
     if not args.lr > 0:
         p.error(f"--lr must be a positive number, got {args.lr}")
+    if not args.total_env_steps > 0:
+        p.error(f"--total-env-steps must be a positive whole number, got {args.total_env_steps}")
+    # the clearance values are checked by TrainConfig, which says what it accepts
+    overrides = dict(lr=args.lr, total_env_steps=args.total_env_steps, min_env_steps=args.total_env_steps,
+                     clearance_shaping=args.clearance_shaping, clearance_margin=args.clearance_margin)
     try:
         regions = [int(r) for r in args.regions.split(",")]
         bad = [r for r in regions if r not in fp.REGION_BY_INDEX]
@@ -187,7 +201,7 @@ def main(argv=None) -> int:
             from factorynav.baselines.lstm_ppo.train import TrainConfig, train
 
             for r in regions:  # one after another: each run already keeps two env processes busy
-                train(TrainConfig(**run_config(r, Path(args.run_root), lr=args.lr, action_dist=args.action_dist)))
+                train(TrainConfig(**run_config(r, Path(args.run_root), action_dist=args.action_dist, **overrides)))
         if args.ship or args.ship_only or args.gate_only:
             for r in regions:
                 gate = validation_gate(r, Path(args.run_root), workers=args.workers)

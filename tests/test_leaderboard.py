@@ -157,6 +157,26 @@ def test_cli_validate(results_dir, tmp_path):
     assert "ok" in out.stdout and "not valid JSON" in out.stderr and "1 of 2 results files rejected" in out.stderr
 
 
+def test_channel_table_splits_full_map_success_by_the_channels_each_route_crosses(results_dir, tmp_path):
+    built = tables.build(sorted(results_dir.rglob("*.jsonl")), tmp_path / "out")
+    task = "FactoryNav-Full-v0"
+    crossed = [len(e["channels_crossed"]) for e in ep.episodes_for(task, "heldout")]
+    head, rows = tables.channel_table(built["runs"], "heldout")
+    present = sorted(set(crossed))  # a column per count the split has (the full map has no 0)
+    assert head == ["agent", "task"] + [f"{n} channel{'s' * (n != 1)}" for n in present]
+    assert [r[:2] for r in rows] == [["alpha", task], ["beta †", task]]  # region tasks have no such rows
+    alpha = rows[0][2:]  # alpha wins the first 50 episodes (write_results)
+    for n, cell in zip(present, alpha):
+        k, total = sum(c == n for c in crossed[:50]), sum(c == n for c in crossed)
+        assert cell == f"{k}/{total} ({100 * k / total:.0f} %)"
+    assert sum(int(c.split("/")[1].split()[0]) for c in rows[1][2:] if c != "—") == len(crossed)
+    page = (tmp_path / "out" / "LEADERBOARD.md").read_text()
+    assert "## Success by channels crossed, held-out targets" in page
+    assert "Success by channels crossed, training targets" not in page  # no training-split results
+    train_head, train_rows = tables.channel_table(built["runs"], "train")
+    assert train_rows == [] and (tmp_path / "out" / "tables" / "by_channels_train.csv").read_text() == ",".join(train_head) + "\n"
+
+
 def test_shipped_leaderboard_is_generated_from_the_shipped_results(tmp_path):
     from factorynav import shipped
 

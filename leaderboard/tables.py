@@ -137,8 +137,9 @@ def channel_table(runs: dict, split: str) -> tuple[list[str], list[list[str]]]:
             continue
         tally = {n: [0, 0] for n in present}
         for r in recs:
-            tally[crossed[task][r["episode_id"]]][0] += bool(r["success"])
-            tally[crossed[task][r["episode_id"]]][1] += 1
+            cell = tally[crossed[task][r["episode_id"]]]
+            cell[0] += bool(r["success"])
+            cell[1] += 1
         rows.append([agent, task] + [f"{k}/{n} ({100 * k / n:.0f} %)" if n else "—" for k, n in tally.values()])
     return head, rows
 
@@ -169,6 +170,16 @@ def to_latex(head, rows, caption: str) -> str:
     out += [" & ".join(esc(c) for c in r) + r" \\" for r in rows]
     out += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
     return "\n".join(out) + "\n"
+
+
+def write_formats(stem: Path, head, rows, caption: str) -> list[str]:
+    """One table as `stem`.md, .csv and .tex; the paths written."""
+    paths = []
+    for ext, text in (("md", to_markdown(head, rows)), ("csv", to_csv(head, rows)), ("tex", to_latex(head, rows, caption))):
+        path = Path(f"{stem}.{ext}")
+        path.write_text(text)
+        paths.append(str(path))
+    return paths
 
 
 def bar_chart(runs: dict, split: str, path: Path) -> Path:
@@ -218,17 +229,12 @@ def build(results_files, out_dir: str | Path, require_complete: bool = True) -> 
             head, rows = table(runs, metric, split)
             stem = out / "tables" / f"{metric}_{split}"
             caption = f"FactoryNav {metric_name}, {split_name}"
-            for ext, text in (("md", to_markdown(head, rows)), ("csv", to_csv(head, rows)),
-                              ("tex", to_latex(head, rows, caption))):
-                Path(f"{stem}.{ext}").write_text(text)
-                written.append(f"{stem}.{ext}")
+            written += write_formats(stem, head, rows, caption)
             sections.append((caption, to_markdown(head, rows)))
         written.append(str(bar_chart(runs, split, out / "figures" / f"success_{split}.png")))
     head, rows = failure_table(runs, "heldout")
     caption = "Failures by target, held-out targets"
-    for ext, text in (("md", to_markdown(head, rows)), ("csv", to_csv(head, rows)), ("tex", to_latex(head, rows, caption))):
-        (out / "tables" / f"failures_heldout.{ext}").write_text(text)
-        written.append(str(out / "tables" / f"failures_heldout.{ext}"))
+    written += write_formats(out / "tables" / "failures_heldout", head, rows, caption)
     failures = ["## " + caption, "",
                 "A split's 100 episodes share about 40 targets, and the episodes of one target share its "
                 "difficulty, so the Wilson interval, which counts episodes as independent, can be too narrow; "
@@ -238,9 +244,7 @@ def build(results_files, out_dir: str | Path, require_complete: bool = True) -> 
     for split, split_name in SPLITS.items():
         head, rows = channel_table(runs, split)
         channel_caption = f"Success by channels crossed, {split_name}"
-        for ext, text in (("md", to_markdown(head, rows)), ("csv", to_csv(head, rows)), ("tex", to_latex(head, rows, channel_caption))):
-            (out / "tables" / f"by_channels_{split}.{ext}").write_text(text)
-            written.append(str(out / "tables" / f"by_channels_{split}.{ext}"))
+        written += write_formats(out / "tables" / f"by_channels_{split}", head, rows, channel_caption)
         if rows:
             channel_sections += ["## " + channel_caption, "", "The full map's episodes by the number of channels their "
                                  "shortest route crosses (the episodes file's `channels_crossed`): successes / "

@@ -57,19 +57,21 @@ def read_checks(folder: str | Path, episodes: int | None = None) -> dict:
 
 
 def _episodes_per_check(folder: Path) -> int:
+    # A resumed run's config.json is its last stretch's; meta.json lists every stretch's command, so
+    # both are read and a disagreement is refused rather than one stretch's count used for all.
+    counts = set()
     if (folder / "config.json").is_file():
         cfg = json.loads((folder / "config.json").read_text())
-        for option in ("eval_episodes", "validation_episodes"):  # PPO's, DAgger's
-            if option in cfg:
-                return int(cfg[option])
+        counts |= {int(cfg[o]) for o in ("eval_episodes", "validation_episodes") if o in cfg}  # PPO's, DAgger's
     if (folder / "meta.json").is_file():
         meta = json.loads((folder / "meta.json").read_text())
         commands = meta.get("commands") or [meta.get("command", "")]  # DAgger: each stretch's command
-        counts = {_episodes_option(c) for c in commands} - {None}
-        if len(counts) == 1:
-            return counts.pop()
-        if len(counts) > 1:
-            raise CheckLogError(f"{folder}: its stretches checked on {sorted(counts)} episodes each; give --episodes")
+        counts |= {_episodes_option(c) for c in commands} - {None}
+    if len(counts) == 1:
+        return counts.pop()
+    if len(counts) > 1:
+        raise CheckLogError(f"{folder}: its stretches checked on {sorted(counts)} episodes each; give --episodes "
+                            "(read from config.json and every command in meta.json)")
     raise CheckLogError(f"{folder}: cannot tell the episodes per check (no config.json, no trainer's command "
                         "in meta.json); give --episodes")
 

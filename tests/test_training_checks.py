@@ -51,6 +51,14 @@ def test_episodes_per_check_come_from_the_config_or_the_trainers_command(tmp_pat
     with pytest.raises(CheckLogError, match=r"checked on \[50, 100\] episodes each; give --episodes"):
         read_checks(mixed)
     assert read_checks(mixed, episodes=100)["episodes"] == 100
+    # a resumed run's config.json is its last stretch's: it must not speak for the earlier ones
+    resumed = _run(tmp_path / "resumed", checks, config={"validation_episodes": 100},
+                   meta={"command": stretches[0], "commands": stretches[:1]})
+    with pytest.raises(CheckLogError, match=r"checked on \[50, 100\] episodes each; give --episodes"):
+        read_checks(resumed)
+    agreeing = _run(tmp_path / "agreeing", checks, config={"validation_episodes": 100},
+                    meta={"command": stretches[1], "commands": stretches[1:]})
+    assert read_checks(agreeing)["episodes"] == 100
     bare = _run(tmp_path / "bare", checks)
     with pytest.raises(CheckLogError, match="cannot tell the episodes per check"):
         read_checks(bare)

@@ -673,3 +673,33 @@ def test_init_from_may_switch_the_action_distribution_but_not_the_network(tmp_pa
         else:
             with pytest.raises(ValueError, match="has network"):
                 _start_or_resume(cfg, tmp_path / "run_units_kept", net, opt)
+
+
+def test_borrowed_episodes_are_the_other_regions_training_episodes_only_and_bad_shares_are_refused(tmp_path, capsys):
+    import pytest
+
+    from factorynav.baselines.dagger import train as dagger
+    from factorynav.baselines.lstm_ppo import curriculum
+    from factorynav.tasks import episodes as ep
+    from factorynav.tasks.occupancy import occupancy_for
+
+    base = ep.load()
+    occ = occupancy_for(base["generation"]["plan_seed"])
+    lent = curriculum.borrowed_episodes(base, occ, 1, 0.5, 300)
+    fewer = curriculum.borrowed_episodes(base, occ, 1, 0.2, 300)
+    assert len(lent) == 300 and len(fewer) == 75
+    ids = [e["episode_id"] for e in lent]
+    assert len(set(ids)) == len(ids) and {e["episode_id"] for e in fewer} <= set(ids)  # one fixed draw, cut shorter
+    train_ids = {t["id"] for r in ("2", "3", "4") for t in base["targets"][r]["train"]}
+    assert {e["target_id"] for e in lent} <= train_ids  # never a validation or held-out target
+    assert {e["start_region"] for e in lent} == {e["target_region"] for e in lent} == {2, 3, 4}
+    assert all(e["geodesic_distance"] >= 1.5 for e in lent)
+    with pytest.raises(ValueError, match=r"the other regions have \d+"):
+        curriculum.borrowed_episodes(base, occ, 1, 0.75, 5000)
+    assert curriculum.curriculum_file_name(borrow_share=0.5) == "training_episodes_borrow0.5.json"
+    for argv, says in ((["--borrow-share", "0.9"], "--borrow-share must lie in [0, 0.75]"),
+                       (["--borrow-share", "0.5", "--task", "FactoryNav-Full-v0"], "takes a region task")):
+        with pytest.raises(SystemExit):
+            dagger.main([*argv, "--run-dir", str(tmp_path / "never")])
+        assert says in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()

@@ -80,6 +80,7 @@ class DaggerConfig:
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     extra_targets: int = 0  # a study, not the benchmark's protocol: this many targets beyond the 40 (`curriculum.extra_training_targets`)
     extra_starts: int = 0  # this many start poses beyond the region's 10, to the same training targets (`curriculum.extra_start_poses`)
+    borrow_share: float = 0.0  # this share of the training episodes from the other regions' training targets (`curriculum.borrowed_episodes`)
     action_noise: float = 0.0  # DART: std (normalised action units) of noise on the command driven in mixed episodes
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
     aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
@@ -322,11 +323,12 @@ def _training_episodes(cfg: DaggerConfig, run_dir: Path) -> str | None:
     region = task_region(cfg.task)
     if region is None:
         return None
-    path = run_dir / curriculum.curriculum_file_name(cfg.extra_targets, cfg.extra_starts)
+    path = run_dir / curriculum.curriculum_file_name(cfg.extra_targets, cfg.extra_starts, cfg.borrow_share)
     if not path.exists():
         curriculum.write(curriculum.region_curriculum(region, channel_share=cfg.channel_share,
                                                       extra_targets=cfg.extra_targets,
-                                                      extra_starts=cfg.extra_starts), path)
+                                                      extra_starts=cfg.extra_starts,
+                                                      borrow_share=cfg.borrow_share), path)
     return str(path)
 
 
@@ -670,7 +672,10 @@ def main(argv=None) -> None:
     from factorynav.baselines.lstm_ppo import curriculum
 
     try:
-        curriculum.check_extra_options(cfg.task, cfg.episodes_path, cfg.extra_targets, cfg.extra_starts)
+        curriculum.check_extra_options(cfg.task, cfg.episodes_path, cfg.extra_targets, cfg.extra_starts,
+                                       cfg.borrow_share)
+        if cfg.borrow_share and not ship_only:  # how many episodes there are to borrow is known once they are drawn
+            _training_episodes(cfg, Path(cfg.run_dir))
     except ValueError as e:
         p.error(str(e))
     if not ship_only:

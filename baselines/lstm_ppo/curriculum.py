@@ -17,6 +17,12 @@ training episodes are the region's training targets *plus* those channel jobs:
   start poses drawn by the episodes file's start rule (clearance, 3 m spacing) with a
   random heading: the same 40 targets approached from N more places, so the model
   meets the region's corners from more sides than the 10 starts' routes pass them;
+* optionally (`borrow_share` s, inside the protocol: other regions' *training* targets are
+  training data of the benchmark too) the other three regions' plain training episodes (their
+  10 starts to their 40 training targets, with late starts), a fixed random draw of them sized
+  so that they are the share s of the file's training episodes: the same navigation skill
+  practised around 120 more targets, in other rooms; the region's validation split still
+  decides, and its held-out split is untouched;
 * optionally (`extra_targets` N, a study of how success on new targets grows with the number of
   training targets, not the benchmark's protocol): N more targets drawn by the episodes file's own
   rule (clearance, spacing) and kept as far from *every* split's targets as those are from each
@@ -45,6 +51,8 @@ ENTRY_YAW_JITTER = (-0.4, 0.0, 0.4)
 CHANNEL_SHARE = 0.25
 EXTRA_TARGETS_STREAM = 3  # the rng stream of extra targets, apart from the episodes file's own draws
 EXTRA_STARTS_STREAM = 4
+BORROW_STREAM = 5
+MAX_BORROW_SHARE = 0.75  # beyond it the region's own episodes would be a small minority of what is sampled
 EXTRA_TARGET_TRIES = 40000
 
 
@@ -99,15 +107,21 @@ def extra_start_poses(base: dict, occ, region: int, n: int) -> list[tuple[float,
     return [(x, y, round(float(a), 4)) for (x, y), a in zip(pts, yaws)]
 
 
-def check_extra_options(task: str, episodes_path: str | None, extra_targets: int = 0, extra_starts: int = 0) -> None:
-    """A command line's --extra-targets / --extra-starts, checked before any training starts: a
-    ValueError that says what was wrong and what is accepted."""
+def check_extra_options(task: str, episodes_path: str | None, extra_targets: int = 0, extra_starts: int = 0,
+                        borrow_share: float = 0.0) -> None:
+    """A command line's --extra-targets / --extra-starts / --borrow-share, checked before any
+    training starts: a ValueError that says what was wrong and what is accepted."""
     from factorynav.baselines.lstm_ppo.agent import task_region  # the agent module loads torch
 
     region = task_region(task)
     _check_counts(extra_targets, extra_starts, flags=True)
+    try:
+        _check_share(borrow_share)
+    except ValueError as e:
+        raise ValueError("--borrow-share" + str(e).removeprefix("borrow_share")) from None
     given = [f"--{name.replace('_', '-')} {n}" for name, n in (("extra_targets", extra_targets),
-                                                               ("extra_starts", extra_starts)) if n]
+                                                               ("extra_starts", extra_starts),
+                                                               ("borrow_share", borrow_share)) if n]
     if not given:
         return
     if region is None or episodes_path:
@@ -129,14 +143,15 @@ def _check_counts(extra_targets, extra_starts, flags: bool = False) -> None:
             raise ValueError(f"{shown} must be a whole number >= 0 (0: none beyond the episodes file's), got {n!r}")
 
 
-def curriculum_file_name(extra_targets: int = 0, extra_starts: int = 0) -> str:
+def curriculum_file_name(extra_targets: int = 0, extra_starts: int = 0, borrow_share: float = 0.0) -> str:
     """One file per curriculum, so a resume with other options never reuses a stale one."""
-    tags = (f"_extra{extra_targets}" if extra_targets else "") + (f"_starts{extra_starts}" if extra_starts else "")
+    tags = (f"_extra{extra_targets}" if extra_targets else "") + (f"_starts{extra_starts}" if extra_starts else "") + (
+        f"_borrow{borrow_share:g}" if borrow_share else "")
     return f"training_episodes{tags}.json"
 
 
 def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_share: float = CHANNEL_SHARE,
-                      extra_targets: int = 0, extra_starts: int = 0) -> dict:
+                      extra_targets: int = 0, extra_starts: int = 0, borrow_share: float = 0.0) -> dict:
     if not 0 < channel_share < 1:
         raise ValueError(f"channel_share must lie strictly between 0 and 1, got {channel_share}")
     _check_counts(extra_targets, extra_starts)
@@ -158,14 +173,7 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_s
     plain, channel = [], []
     for s in starts + entries:
         tree = ep.PathTree(occ, s)
-        for x, y, tid in targets:
-            rec = ep.path_episode(f"R{region}-cur-{len(plain):04d}", s, (x, y, tid), occ, tree)
-            if rec and rec["geodesic_distance"] >= 1.5 and set(rec_regions(rec)) == {region}:
-                plain.append(rec)
-                for remaining in LATE_START_REMAINING_M:
-                    late = late_start(rec, remaining, f"R{region}-cur-{len(plain):04d}", occ)
-                    if late:
-                        plain.append(late)
+        plain += plain_episodes(region, s, targets, occ, tree, first_index=len(plain))
         for x, y, tid, allowed in subgoals:
             if math.dist(s[:2], (x, y)) < 2.5:
                 continue  # an entry pose right beside the doorway it came through
@@ -176,11 +184,68 @@ def region_curriculum(region: int, base_path=ep.DEFAULT_EPISODES_PATH, channel_s
         raise RuntimeError(f"no channel sub-goal is reachable in region {region}")
     repeat = max(1, round(channel_share / (1 - channel_share) * len(plain) / len(channel)))
     train = plain + [dict(r, episode_id=f"{r['episode_id']}-rep{k}") for k in range(repeat) for r in channel]
-    tasks = {task_id: {"train": train, "validation": ep.episodes_for(task_id, "validation", base_path)}}
+    borrowed = borrowed_episodes(base, occ, region, borrow_share, len(train)) if borrow_share else []
+    tasks = {task_id: {"train": train + borrowed, "validation": ep.episodes_for(task_id, "validation", base_path)}}
     extra = (f" + {extra_targets} extra targets" if extra_targets else "") + (
         f", {extra_starts} extra starts" if extra_starts else "")
+    lent = f" + {len(borrowed)} of the other regions' training episodes" if borrowed else ""
     return ep.derive(base, tasks, purpose=f"lstm_ppo training curriculum for region {region}: training "
-                     f"targets{extra} + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes)")
+                     f"targets{extra} + channel sub-goals ({len(plain)} + {len(channel)}x{repeat} episodes){lent}")
+
+
+def plain_episodes(region: int, start, targets, occ, tree, first_index: int = 0) -> list[dict]:
+    """From one start to each target that lies in `region` by a path that stays there, with its
+    late starts; episode ids count on from `first_index`."""
+    out = []
+    for x, y, tid in targets:
+        rec = ep.path_episode(f"R{region}-cur-{first_index + len(out):04d}", start, (x, y, tid), occ, tree)
+        if rec and rec["geodesic_distance"] >= 1.5 and set(rec_regions(rec)) == {region}:
+            out.append(rec)
+            for remaining in LATE_START_REMAINING_M:
+                late = late_start(rec, remaining, f"R{region}-cur-{first_index + len(out):04d}", occ)
+                if late:
+                    out.append(late)
+    return out
+
+
+def borrowed_episodes(base: dict, occ, region: int, share: float, own: int) -> list[dict]:
+    """A fixed draw of the other regions' plain training episodes, so many that they make up
+    `share` of `own` + them; a share that asks for more than there are says how many there are."""
+    _check_share(share)
+    pool = _others_plain_episodes(base, occ, region)
+    want = round(share / (1 - share) * own)
+    if want > len(pool):
+        raise ValueError(f"borrow_share={share} asks for {want} borrowed episodes beside region {region}'s {own}; "
+                         f"the other regions have {len(pool)} (at most share {len(pool) / (len(pool) + own):.2f})")
+    g = ep.GenerationConfig(**base["generation"])
+    picks = np.random.default_rng([g.seed, region, BORROW_STREAM]).permutation(len(pool))[:want]
+    return [pool[i] for i in sorted(picks)]
+
+
+_OTHERS_CACHE: dict[tuple[str, int], list[dict]] = {}
+
+
+def _others_plain_episodes(base: dict, occ, region: int) -> list[dict]:
+    """Every plain training episode of the regions other than `region` (cached per episodes file:
+    the paths take seconds)."""
+    key = (base["content_hash"], region)
+    if key not in _OTHERS_CACHE:
+        pool = []
+        for other in sorted(fp.REGION_BY_INDEX):
+            if other == region:
+                continue
+            targets = [(*t["xy"], t["id"]) for t in base["targets"][str(other)]["train"]]
+            for s in base["starts"][str(other)]:
+                pool += plain_episodes(other, tuple(s), targets, occ, ep.PathTree(occ, tuple(s)),
+                                       first_index=len(pool))
+        _OTHERS_CACHE[key] = pool
+    return _OTHERS_CACHE[key]
+
+
+def _check_share(share) -> None:
+    if not (isinstance(share, (int, float)) and 0 <= share <= MAX_BORROW_SHARE):
+        raise ValueError(f"borrow_share must lie in [0, {MAX_BORROW_SHARE}] (0: the region's own training targets "
+                         f"only; 0.5: as many of the other regions' episodes as its own), got {share!r}")
 
 
 def late_start(rec: dict, remaining: float, ep_id: str, occ) -> dict | None:

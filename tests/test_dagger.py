@@ -709,3 +709,29 @@ def test_an_ensemble_averages_its_members_and_ships_with_their_budgets(tmp_path)
     (models / "region2" / "meta.json").write_text(json.dumps(dict(out, combine="max")))
     with pytest.raises(AgentError, match="combine must be one of"):
         bound.bind_task("FactoryNav-Region2-v0")
+
+
+def test_tight_weight_weighs_steps_near_obstacles_and_nothing_else():
+    rng = np.random.default_rng(6)
+    w = fitting.tightness_weights(np.float16([0.22, 0.51, 0.8, 2.0]), 3.0, 0.8)
+    assert torch.allclose(w, torch.tensor([4.0, 2.5, 1.0, 1.0]), atol=2e-3)  # contact, halfway, the edge, open floor
+    pool = [_fake_episode(rng, n) for n in (5, 7)]
+    for e in pool:
+        e["clearance"] = np.full(len(e["label"]), 1.5, np.float16)  # all open: the weights are all 1
+    cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1, tight_clearance=0.8)
+    losses = []
+    for weight in (0.0, 3.0):
+        torch.manual_seed(0)
+        net = LocalRegionNet().eval()
+        losses.append(fitting.fit(net, torch.optim.Adam(net.parameters()), pool,
+                                  dataclasses.replace(cfg, tight_weight=weight), np.random.default_rng(1)))
+    assert losses[0] == pytest.approx(losses[1], rel=1e-6)
+    for e in pool:  # tight steps: the same option now changes the fit
+        e["clearance"] = rng.uniform(0.22, 0.8, len(e["label"])).astype(np.float16)
+    _assert_option_changes_the_fit_only_when_on(pool, tight_weight=3.0)
+    with pytest.raises(ValueError, match="without it"):
+        fitting.fit(LocalRegionNet(), torch.optim.Adam(LocalRegionNet().parameters()), [_fake_episode(rng, 3)],
+                    dataclasses.replace(cfg, tight_weight=1.0), np.random.default_rng(1))
+    for argv in (["--tight-weight", "-1"], ["--tight-clearance", "0.2"]):
+        with pytest.raises(SystemExit):
+            dagger.main([*argv, "--run-dir", "/nonexistent"])

@@ -4,7 +4,8 @@ weight average and an auxiliary scan head. `train.py` (the loop) and `refit.py` 
 here collects, validates or saves.
 
 `cfg` below is a `train.DaggerConfig` (or anything with its fitting fields: `epochs_per_round`,
-`fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `camera_jitter`, `target_jitter`, `max_grad_norm`).
+`fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `camera_jitter`, `target_jitter`, `max_grad_norm`;
+`tight_weight` and `tight_clearance` where it has them).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 
 from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, LocalRegionNet, preprocess
 from factorynav.tasks.observations import target_polar
+from factorynav.tasks.factory_plan import ROBOT_RADIUS
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")
@@ -215,6 +217,14 @@ class WeightAverage:
         self.updates += 1
 
 
+def tightness_weights(clearance: np.ndarray, weight: float, tight_clearance: float) -> torch.Tensor:
+    """Per-step loss weights, 1 in the open rising linearly to 1 + `weight` at contact (clearance =
+    the robot's radius): most steps are in open floor, where a student's small errors cost nothing,
+    while its held-out collisions come where a few centimetres decide."""
+    c = torch.as_tensor(np.asarray(clearance, dtype=np.float32))
+    return 1 + weight * ((tight_clearance - c) / (tight_clearance - ROBOT_RADIUS)).clamp(0, 1)
+
+
 def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generator,
         average: WeightAverage | None = None, scan: ScanAuxiliary | None = None) -> float:
     """Behaviour cloning on the pool; returns the mean per-window imitation loss. `average` follows
@@ -222,6 +232,10 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
     if cfg.target_jitter > 0 and any("pose" not in e for e in pool):
         raise ValueError("target_jitter moves each episode's target in the world frame, which needs the recorded "
                          "poses; this pool has episodes without 'pose' (saved before poses were kept): fit it with target_jitter=0")
+    tight = getattr(cfg, "tight_weight", 0.0)
+    if tight > 0 and any("clearance" not in e for e in pool):
+        raise ValueError("tight_weight weighs each step by its clearance, which this pool's episodes collected "
+                         "without it do not have: collect with tight_weight > 0 from round 0, or fit with tight_weight=0")
     net.train()
     losses: list[float] = []
     if scan is not None:
@@ -231,7 +245,12 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
         jitter = camera_jitter(len(batch), cfg.camera_jitter, rng) if cfg.camera_jitter > 0 else None
         offsets = target_offsets(len(batch), cfg.target_jitter, rng) if cfg.target_jitter > 0 else None
         for pred, labels, feat, spans in _windows(net, batch, cfg.window, jitter, offsets):
-            loss = ((pred - labels) ** 2).sum(-1).mean()
+            err = ((pred - labels) ** 2).sum(-1)
+            if tight > 0:  # a weighted mean: the step size stays that of the plain loss
+                w = tightness_weights(gather(batch, spans, "clearance"), tight, cfg.tight_clearance)
+                loss = (w * err).sum() / w.sum()
+            else:
+                loss = err.mean()
             extra = scan.loss(feat, spans, batch) if scan is not None else None
             opt.zero_grad()
             if extra is not None:

@@ -57,6 +57,7 @@ from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAM
                                                  disagreement, fit)
 from factorynav.baselines.depth_memory import memory_for
 from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, LocalRegionNet, NetConfig, acting_step, preprocess
+from factorynav.tasks.factory_plan import ROBOT_RADIUS
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 RELABELLED_KEYS = ("target", "prev_reward", "label")  # what another target changes in a recorded path
@@ -85,6 +86,8 @@ class DaggerConfig:
     ema_decay: float = 0.0  # > 0: a Polyak average of the weights over fitting steps drives, is validated and ships
     aux_scan_weight: float = 0.0  # > 0: weight of the auxiliary scan-prediction loss (training only; `ScanAuxiliary`)
     aux_scan_range: float = 3.0  # m: the scan's reach; farther reads as this far
+    tight_weight: float = 0.0  # > 0: a step's imitation loss weighs up to 1 + this where the robot is tight by an obstacle (`fitting.tightness_weights`)
+    tight_clearance: float = 0.6  # m: clearance (robot centre to nearest obstacle) below which a step counts as tight
     memory_beams: int = 0  # > 0: the student also reads an N-beam scan of remembered depth points (`NetConfig.memory_beams`)
     memory_reach: float = 3.0  # m: that scan's range (`NetConfig.memory_reach`)
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
@@ -189,6 +192,9 @@ def _collect_episode(job: dict) -> dict:
     arrays = {k: np.stack(v) for k, v in steps.items()}
     arrays["depth"] = arrays["depth"].astype(np.float16)
     arrays["pose"] = np.array(poses, dtype=np.float32)  # not observed: kept so a path can be relabelled
+    if _W["cfg"].tight_weight > 0:  # not observed: where the loss weighs more
+        occ = base.occupancy
+        arrays["clearance"] = occ.clearance_at(arrays["pose"][:, 0], arrays["pose"][:, 1]).astype(np.float16)
     if "scan" in _W:  # not observed either: the auxiliary loss's target, in [0, 1] of the scan's reach
         arrays["scan"] = (_W["scan"].scan(arrays["pose"]) / _W["scan"].max_range).astype(np.float16)
     others = [t for t in _W["train_targets"] if math.dist(t, target) > base.task.arrival_radius]
@@ -664,6 +670,11 @@ def main(argv=None) -> None:
                 f"noise would reach the next one's, the splits' {MAX_TARGET_JITTER} m spacing), got {cfg.target_jitter}")
     if not cfg.aux_scan_weight >= 0:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
+    if not cfg.tight_weight >= 0:
+        p.error(f"--tight-weight must be >= 0 (0: every step weighs alike; 3: a step touching an obstacle weighs 4), got {cfg.tight_weight}")
+    if not cfg.tight_clearance > ROBOT_RADIUS:
+        p.error(f"--tight-clearance must exceed the robot's radius, {ROBOT_RADIUS} m (metres from the robot's "
+                f"centre to the nearest obstacle), got {cfg.tight_clearance}")
     if not cfg.aux_scan_range > 0:
         p.error(f"--aux-scan-range must be > 0 (metres), got {cfg.aux_scan_range}")
     if (ship_after or ship_only) and cfg.extra_targets:

@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, LocalRegionNet, preprocess
-from factorynav.tasks.observations import target_polar
 from factorynav.tasks.factory_plan import ROBOT_RADIUS
+from factorynav.tasks.observations import target_polar
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
 OBS_KEYS = ("rgb", "depth", "target", "prev_velocity", "prev_reward")

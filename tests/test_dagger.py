@@ -732,6 +732,6 @@ def test_tight_weight_weighs_steps_near_obstacles_and_nothing_else():
     with pytest.raises(ValueError, match="without it"):
         fitting.fit(LocalRegionNet(), torch.optim.Adam(LocalRegionNet().parameters()), [_fake_episode(rng, 3)],
                     dataclasses.replace(cfg, tight_weight=1.0), np.random.default_rng(1))
-    for argv in (["--tight-weight", "-1"], ["--tight-clearance", "0.2"]):
+    for argv in (["--tight-weight", "-1"], ["--tight-clearance", "0.2"], ["--tight-from-round", "-1"]):
         with pytest.raises(SystemExit):
             dagger.main([*argv, "--run-dir", "/nonexistent"])

@@ -88,6 +88,7 @@ class DaggerConfig:
     aux_scan_range: float = 3.0  # m: the scan's reach; farther reads as this far
     tight_weight: float = 0.0  # > 0: a step's imitation loss weighs up to 1 + this where the robot is tight by an obstacle (`fitting.tightness_weights`)
     tight_clearance: float = 0.6  # m: clearance (robot centre to nearest obstacle) below which a step counts as tight
+    tight_from_round: int = 0  # the weighting starts with this round's fit (0: the first); the clearance is collected from round 0
     memory_beams: int = 0  # > 0: the student also reads an N-beam scan of remembered depth points (`NetConfig.memory_beams`)
     memory_reach: float = 3.0  # m: that scan's range (`NetConfig.memory_reach`)
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
@@ -444,7 +445,8 @@ def train(cfg: DaggerConfig) -> dict:
             # 2. fit
             t1 = time.perf_counter()
             torch.set_num_threads(cfg.fit_threads)
-            loss = fit(net, opt, pool, cfg, rng, average, scan)
+            fit_cfg = cfg if r >= cfg.tight_from_round else dataclasses.replace(cfg, tight_weight=0.0)
+            loss = fit(net, opt, pool, fit_cfg, rng, average, scan)
             torch.set_num_threads(cfg.torch_threads)
             t_fit = time.perf_counter() - t1
             # 3. validate on the validation split (never the scored held-out split)
@@ -473,6 +475,8 @@ def train(cfg: DaggerConfig) -> dict:
                        mixed_success=float(np.mean([e["success"] for e in episodes if not e["check"]])),
                        collect_s=round(t_collect, 1), fit_s=round(t_fit, 1), validate_s=round(t_val, 1),
                        env_steps_per_s=round(steps / t_collect, 1), wall_s=round(state["wall_s"], 1))
+            if cfg.tight_weight > 0:
+                row["tight_weight"] = fit_cfg.tight_weight
             if scan is not None and scan.losses:
                 row["scan_loss"] = float(np.mean(scan.losses))
             stop = _stopped_by_rule(state, cfg, val)
@@ -672,6 +676,8 @@ def main(argv=None) -> None:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not cfg.tight_weight >= 0:
         p.error(f"--tight-weight must be >= 0 (0: every step weighs alike; 3: a step touching an obstacle weighs 4), got {cfg.tight_weight}")
+    if cfg.tight_from_round < 0:
+        p.error(f"--tight-from-round must be a round number >= 0 (0: the weighting from the first fit), got {cfg.tight_from_round}")
     if not cfg.tight_clearance > ROBOT_RADIUS:
         p.error(f"--tight-clearance must exceed the robot's radius, {ROBOT_RADIUS} m (metres from the robot's "
                 f"centre to the nearest obstacle), got {cfg.tight_clearance}")

@@ -109,6 +109,10 @@ def check_noise(checks: list[tuple[int, float]], episodes: int, after: int = 0) 
                 best_over_mean=(best - mean) / binomial if binomial > 0 else float("nan"))
 
 
+def _spreads(value: float) -> str:
+    return "— (every check alike)" if math.isnan(value) else f"{value:.1f}"
+
+
 def check_noise_table(folders: list[str], after: int = 0, episodes: int | None = None) -> str:
     """A Markdown table of `check_noise` for each folder."""
     lines = [f"checks made after {after:,} env steps", "",
@@ -119,6 +123,6 @@ def check_noise_table(folders: list[str], after: int = 0, episodes: int | None =
         n = check_noise(run["checks"], run["episodes"], after)
         lines.append(f"| {folder} | {run['split']} | {run['episodes']} | {n['checks']} | {n['mean']:.1%} | "
                      f"{n['sd']:.1%} | {n['successive_sd']:.1%} | {n['binomial_sd']:.1%} | {n['best']:.0%} | "
-                     f"{n['best_over_mean']:.1f} |")
+                     f"{_spreads(n['best_over_mean'])} |")
     return "\n".join(lines) + "\n"
 

@@ -84,6 +84,9 @@ def test_cli_prints_the_table_and_answers_bad_input_in_one_line(tmp_path, capsys
     out = capsys.readouterr().out
     assert "checks made after 1,500 env steps" in out
     assert f"| {run} | validation | 50 | 3 | 46.7% | 9.4% |" in out
+    flat = _run(tmp_path / "flat", [(1000, 0.0), (2000, 0.0), (3000, 0.0)], config={"eval_episodes": 50})
+    assert main(["checks", str(flat)]) == 0  # a run that never succeeded: no spread to stand above
+    assert f"| {flat} | validation | 50 | 3 | 0.0% | 0.0% | 0.0% | 0.0% | 0% | — (every check alike) |" in capsys.readouterr().out
     assert main(["checks", str(tmp_path)]) == 2
     assert "no log.jsonl; expected a training run folder" in capsys.readouterr().err
     assert main(["checks", str(run), "--episodes", "0"]) == 2

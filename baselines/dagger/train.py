@@ -194,8 +194,7 @@ def _collect_episode(job: dict) -> dict:
     arrays["depth"] = arrays["depth"].astype(np.float16)
     arrays["pose"] = np.array(poses, dtype=np.float32)  # not observed: kept so a path can be relabelled
     if _W["cfg"].tight_weight > 0:  # not observed: where the loss weighs more
-        occ = base.occupancy
-        arrays["clearance"] = occ.clearance_at(arrays["pose"][:, 0], arrays["pose"][:, 1]).astype(np.float16)
+        arrays["clearance"] = base.occupancy.clearance_at(arrays["pose"][:, 0], arrays["pose"][:, 1]).astype(np.float16)
     if "scan" in _W:  # not observed either: the auxiliary loss's target, in [0, 1] of the scan's reach
         arrays["scan"] = (_W["scan"].scan(arrays["pose"]) / _W["scan"].max_range).astype(np.float16)
     others = [t for t in _W["train_targets"] if math.dist(t, target) > base.task.arrival_radius]

@@ -115,10 +115,7 @@ def check_extra_options(task: str, episodes_path: str | None, extra_targets: int
 
     region = task_region(task)
     _check_counts(extra_targets, extra_starts, flags=True)
-    try:
-        _check_share(borrow_share)
-    except ValueError as e:
-        raise ValueError("--borrow-share" + str(e).removeprefix("borrow_share")) from None
+    _check_share(borrow_share, flags=True)
     given = [f"--{name.replace('_', '-')} {n}" for name, n in (("extra_targets", extra_targets),
                                                                ("extra_starts", extra_starts),
                                                                ("borrow_share", borrow_share)) if n]
@@ -242,9 +239,9 @@ def _others_plain_episodes(base: dict, occ, region: int) -> list[dict]:
     return _OTHERS_CACHE[key]
 
 
-def _check_share(share) -> None:
+def _check_share(share, flags: bool = False) -> None:
     if not (isinstance(share, (int, float)) and 0 <= share <= MAX_BORROW_SHARE):
-        raise ValueError(f"borrow_share must lie in [0, {MAX_BORROW_SHARE}] (0: the region's own training targets "
+        raise ValueError(f"{'--borrow-share' if flags else 'borrow_share'} must lie in [0, {MAX_BORROW_SHARE}] (0: the region's own training targets "
                          f"only; 0.5: as many of the other regions' episodes as its own), got {share!r}")
 
 

@@ -5,6 +5,7 @@ way to the record behind them."""
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,6 +25,11 @@ def github_anchors(markdown: str) -> set[str]:
     return out
 
 
+@lru_cache(maxsize=None)
+def _anchors_of(path: Path) -> frozenset[str]:
+    return frozenset(github_anchors(path.read_text()))  # README links into one file dozens of times
+
+
 def markdown_files() -> list[Path]:
     return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "shipped").rglob("*.md"))]
 
@@ -37,7 +43,7 @@ def broken_links(md: Path) -> list[str]:
         dest = (md.parent / path).resolve() if path else md
         if not dest.exists():
             bad.append(f"{target}: no such file")
-        elif anchor and dest.suffix == ".md" and anchor not in github_anchors(dest.read_text()):
+        elif anchor and dest.suffix == ".md" and anchor not in _anchors_of(dest):
             bad.append(f"{target}: no heading with that anchor in {path or md.name}")
     return bad
 

@@ -174,12 +174,13 @@ def test_mirrored_episode_flips_the_pictures_and_every_signed_turn():
 
 
 
-def _assert_option_changes_the_fit_only_when_on(pool: list[dict], **option) -> None:
-    """Off twice gives the same loss bit for bit; on, another finite one (from the same weights and RNG)."""
+def _assert_option_changes_the_fit_only_when_on(pool: list[dict], off: float = 0.0, **option) -> None:
+    """Off (the value `off`) twice gives the same loss bit for bit; on, another finite one (from the same
+    weights and RNG)."""
     (name, value), = option.items()
     cfg = dagger.DaggerConfig(batch_episodes=2, fit_samples_per_round=20, epochs_per_round=1)
     losses = []
-    for v in (0.0, 0.0, value):
+    for v in (off, off, value):
         torch.manual_seed(0)
         net = LocalRegionNet().eval()
         losses.append(fitting.fit(net, torch.optim.Adam(net.parameters()), pool,
@@ -260,6 +261,31 @@ def test_target_jitter_moves_each_episodes_target_to_one_world_point_and_mirrors
     for bad in ("1.5", "-0.1"):
         with pytest.raises(SystemExit):
             dagger.main(["--target-jitter", bad, "--run-dir", "/nonexistent"])
+
+
+def test_speed_expectile_weighs_a_faster_command_more_and_is_the_plain_error_at_one_half():
+    pred = torch.tensor([[0.5, 0.2], [0.1, -0.3], [0.3, 0.0]])
+    labels = torch.tensor([[0.3, 0.0], [0.4, 0.1], [0.3, 0.5]])  # faster, slower, the same speed
+    plain = ((pred - labels) ** 2).sum(-1)
+    assert torch.equal(fitting.imitation_error(pred, labels), plain)
+    got = fitting.imitation_error(pred, labels, 0.3)
+    turn = (pred[:, 1] - labels[:, 1]) ** 2  # the turn term never changes
+    want = torch.tensor([1.4 * 0.2 ** 2, 0.6 * 0.3 ** 2, 0.0]) + turn
+    assert torch.allclose(got, want)
+    # the minimiser of the expected loss over spread labels is below their mean (the lower expectile)
+    lab = torch.tensor([0.0, 1.0]).repeat(50)[:, None].expand(-1, 2).clone()
+    v = torch.zeros(1, 2, requires_grad=True)
+    opt = torch.optim.SGD([v], lr=0.1)
+    for _ in range(300):
+        opt.zero_grad()
+        fitting.imitation_error(v.expand(len(lab), 2), lab, 0.3).mean().backward()
+        opt.step()
+    assert abs(v[0, 0].item() - 0.3) < 1e-3 and abs(v[0, 1].item() - 0.5) < 1e-3  # expectile 0.3 of {0, 1}; the mean
+    rng = np.random.default_rng(7)
+    _assert_option_changes_the_fit_only_when_on([_fake_episode(rng, 6), _fake_episode(rng, 4)], off=0.5, speed_expectile=0.3)
+    for bad in ("0", "1", "-0.2"):
+        with pytest.raises(SystemExit):
+            dagger.main(["--speed-expectile", bad, "--run-dir", "/nonexistent"])
 
 
 def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_the_world(occupancy):

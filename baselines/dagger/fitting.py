@@ -5,7 +5,7 @@ here collects, validates or saves.
 
 `cfg` below is a `train.DaggerConfig` (or anything with its fitting fields: `epochs_per_round`,
 `fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `camera_jitter`, `target_jitter`, `max_grad_norm`;
-`tight_weight` and `tight_clearance` where it has them).
+`tight_weight`, `tight_clearance` and `speed_expectile` where it has them).
 """
 
 from __future__ import annotations
@@ -225,6 +225,23 @@ def tightness_weights(clearance: np.ndarray, weight: float, tight_clearance: flo
     return 1 + weight * ((tight_clearance - c) / (tight_clearance - ROBOT_RADIUS)).clamp(0, 1)
 
 
+def imitation_error(pred: torch.Tensor, labels: torch.Tensor, speed_expectile: float = 0.5) -> torch.Tensor:
+    """Per-step squared error summed over (linear, angular), normalised units. Below 0.5,
+    `speed_expectile` makes the speed term an expectile loss (Newey and Powell 1987): a command faster
+    than its label weighs 2(1 - tau), a slower one 2 tau, so where the labels of like-looking states
+    disagree (a corner the camera no longer sees may be there or not) the student learns a speed below
+    their mean, and where they agree the same speed as before. Measured on region 1's shipped student,
+    driving alone and labelled by the teacher, it drives faster than its labels by 0.06 normalised units
+    on its training targets and by 0.195 on validation targets, where its collisions are. At 0.5 it is
+    the plain squared error, bit for bit."""
+    sq = (pred - labels) ** 2
+    if speed_expectile != 0.5:
+        over = (pred[:, 0] > labels[:, 0]).to(sq.dtype)
+        w = 2 * (speed_expectile + (1 - 2 * speed_expectile) * over)
+        sq = torch.stack([w * sq[:, 0], sq[:, 1]], 1)
+    return sq.sum(-1)
+
+
 def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generator,
         average: WeightAverage | None = None, scan: ScanAuxiliary | None = None) -> float:
     """Behaviour cloning on the pool; returns the mean per-window imitation loss. `average` follows
@@ -232,7 +249,7 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
     if cfg.target_jitter > 0 and any("pose" not in e for e in pool):
         raise ValueError("target_jitter moves each episode's target in the world frame, which needs the recorded "
                          "poses; this pool has episodes without 'pose' (saved before poses were kept): fit it with target_jitter=0")
-    tight = getattr(cfg, "tight_weight", 0.0)
+    tight, expectile = getattr(cfg, "tight_weight", 0.0), getattr(cfg, "speed_expectile", 0.5)
     if tight > 0 and any("clearance" not in e for e in pool):
         raise ValueError("tight_weight weighs each step by its clearance, which this pool's episodes collected "
                          "without it do not have: collect with tight_weight > 0 from round 0, or fit with tight_weight=0")
@@ -245,7 +262,7 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
         jitter = camera_jitter(len(batch), cfg.camera_jitter, rng) if cfg.camera_jitter > 0 else None
         offsets = target_offsets(len(batch), cfg.target_jitter, rng) if cfg.target_jitter > 0 else None
         for pred, labels, feat, spans in _windows(net, batch, cfg.window, jitter, offsets):
-            err = ((pred - labels) ** 2).sum(-1)
+            err = imitation_error(pred, labels, expectile)
             if tight > 0:  # a weighted mean: the step size stays that of the plain loss
                 w = tightness_weights(gather(batch, spans, "clearance"), tight, cfg.tight_clearance)
                 loss = (w * err).sum() / w.sum()

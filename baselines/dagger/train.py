@@ -20,6 +20,8 @@ privileged cost-to-go expert (`expert.py`), which labels every state the student
    weights over fitting steps is the student that drives the next round, is validated and ships;
    with `camera_jitter`, each episode is fitted as a slightly shifted, re-tinted camera saw it;
    with `target_jitter`, its target input as if the target lay a little elsewhere (labels unchanged);
+   with `speed_expectile` below 0.5, the speed term as an expectile loss: faster than the label costs
+   more than slower, so the student slows where like-looking states' labels disagree (`imitation_error`);
    with `aux_scan_weight`, a training-only head also predicts from the LSTM's output a short-range
    scan all round the robot (`ScanAuxiliary`), so the memory must keep what the camera no longer sees;
    with `memory_beams`, the student is given that scan instead, from the depth points it has seen
@@ -78,6 +80,7 @@ class DaggerConfig:
     mirror: bool = False  # fit each episode, per pass, as is or as its left-right mirror image (`mirrored`)
     camera_jitter: float = 0.0  # > 0: fit each episode as seen by a jittered camera (shift, RGB gain; `jittered_frames`)
     target_jitter: float = 0.0  # m, > 0: fit each episode's target input as if its target were up to this far off (`jittered_targets`)
+    speed_expectile: float = 0.5  # < 0.5: the speed term of the imitation loss is that expectile's (`imitation_error`); 0.5: plain MSE
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     extra_targets: int = 0  # a study, not the benchmark's protocol: this many targets beyond the 40 (`curriculum.extra_training_targets`)
     extra_starts: int = 0  # this many start poses beyond the region's 10, to the same training targets (`curriculum.extra_start_poses`)
@@ -671,6 +674,9 @@ def main(argv=None) -> None:
     if not 0 <= cfg.target_jitter <= MAX_TARGET_JITTER:
         p.error(f"--target-jitter must be in [0, {MAX_TARGET_JITTER}] metres (0: off; above that one training target's "
                 f"noise would reach the next one's, the splits' {MAX_TARGET_JITTER} m spacing), got {cfg.target_jitter}")
+    if not 0 < cfg.speed_expectile < 1:
+        p.error(f"--speed-expectile must be in (0, 1) (0.5: the plain squared error; 0.3: a command faster than "
+                f"its label weighs 1.4, a slower one 0.6), got {cfg.speed_expectile}")
     if not cfg.aux_scan_weight >= 0:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not cfg.tight_weight >= 0:

@@ -283,9 +283,14 @@ def test_speed_expectile_weighs_a_faster_command_more_and_is_the_plain_error_at_
     assert abs(v[0, 0].item() - 0.3) < 1e-3 and abs(v[0, 1].item() - 0.5) < 1e-3  # expectile 0.3 of {0, 1}; the mean
     rng = np.random.default_rng(7)
     _assert_option_changes_the_fit_only_when_on([_fake_episode(rng, 6), _fake_episode(rng, 4)], off=0.5, speed_expectile=0.3)
-    for bad in ("0", "1", "-0.2"):
+    for argv in (["--speed-expectile", "0"], ["--speed-expectile", "1"], ["--speed-expectile", "-0.2"],
+                 ["--speed-expectile-from-round", "-1"]):
         with pytest.raises(SystemExit):
-            dagger.main(["--speed-expectile", bad, "--run-dir", "/nonexistent"])
+            dagger.main([*argv, "--run-dir", "/nonexistent"])
+    # a late start: the plain loss (0.5) in the rounds before it, the expectile from it; the tight weight alike
+    cfg = dagger.DaggerConfig(speed_expectile=0.3, speed_expectile_from_round=6, tight_weight=2.0, tight_from_round=3)
+    assert [(dagger.fit_config(cfg, r).speed_expectile, dagger.fit_config(cfg, r).tight_weight) for r in (0, 3, 5, 6)] \
+        == [(0.5, 0.0), (0.5, 2.0), (0.5, 2.0), (0.3, 2.0)]
 
 
 def test_scan_auxiliary_is_learned_through_the_shared_network_and_mirrors_with_the_world(occupancy):

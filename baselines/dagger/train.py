@@ -81,6 +81,7 @@ class DaggerConfig:
     camera_jitter: float = 0.0  # > 0: fit each episode as seen by a jittered camera (shift, RGB gain; `jittered_frames`)
     target_jitter: float = 0.0  # m, > 0: fit each episode's target input as if its target were up to this far off (`jittered_targets`)
     speed_expectile: float = 0.5  # < 0.5: the speed term of the imitation loss is that expectile's (`imitation_error`); 0.5: plain MSE
+    speed_expectile_from_round: int = 0  # the expectile starts with this round's fit (0: the first); plain before
     relabel_targets: int = 0  # per collected path, this many copies relabelled with other training targets
     extra_targets: int = 0  # a study, not the benchmark's protocol: this many targets beyond the 40 (`curriculum.extra_training_targets`)
     extra_starts: int = 0  # this many start poses beyond the region's 10, to the same training targets (`curriculum.extra_start_poses`)
@@ -305,6 +306,13 @@ def _load_round(path: Path) -> list[dict]:
 
 
 # --- checkpoints -------------------------------------------------------------------------------
+def fit_config(cfg: DaggerConfig, r: int) -> DaggerConfig:
+    """The config round `r` fits with: a loss option that starts late (the tight weighting, the speed
+    expectile) holds its plain value in the rounds before its start."""
+    late = {"tight_weight": (cfg.tight_from_round, 0.0), "speed_expectile": (cfg.speed_expectile_from_round, 0.5)}
+    return dataclasses.replace(cfg, **{k: plain for k, (start, plain) in late.items() if r < start})
+
+
 def _save(path: Path, payload: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(payload, tmp)
@@ -447,7 +455,7 @@ def train(cfg: DaggerConfig) -> dict:
             # 2. fit
             t1 = time.perf_counter()
             torch.set_num_threads(cfg.fit_threads)
-            fit_cfg = cfg if r >= cfg.tight_from_round else dataclasses.replace(cfg, tight_weight=0.0)
+            fit_cfg = fit_config(cfg, r)
             loss = fit(net, opt, pool, fit_cfg, rng, average, scan)
             torch.set_num_threads(cfg.torch_threads)
             t_fit = time.perf_counter() - t1
@@ -479,6 +487,8 @@ def train(cfg: DaggerConfig) -> dict:
                        env_steps_per_s=round(steps / t_collect, 1), wall_s=round(state["wall_s"], 1))
             if cfg.tight_weight > 0:
                 row["tight_weight"] = fit_cfg.tight_weight
+            if cfg.speed_expectile != 0.5:
+                row["speed_expectile"] = fit_cfg.speed_expectile
             if scan is not None and scan.losses:
                 row["scan_loss"] = float(np.mean(scan.losses))
             stop = _stopped_by_rule(state, cfg, val)
@@ -677,6 +687,9 @@ def main(argv=None) -> None:
     if not 0 < cfg.speed_expectile < 1:
         p.error(f"--speed-expectile must be in (0, 1) (0.5: the plain squared error; 0.3: a command faster than "
                 f"its label weighs 1.4, a slower one 0.6), got {cfg.speed_expectile}")
+    if cfg.speed_expectile_from_round < 0:
+        p.error(f"--speed-expectile-from-round must be a round number >= 0 (0: the expectile from the first fit), "
+                f"got {cfg.speed_expectile_from_round}")
     if not cfg.aux_scan_weight >= 0:
         p.error(f"--aux-scan-weight must be >= 0 (0: no auxiliary loss; 1 weighs it as one action unit's squared error), got {cfg.aux_scan_weight}")
     if not cfg.tight_weight >= 0:

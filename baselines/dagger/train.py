@@ -305,7 +305,6 @@ def _load_round(path: Path) -> list[dict]:
     return episodes
 
 
-# --- checkpoints -------------------------------------------------------------------------------
 def fit_config(cfg: DaggerConfig, r: int) -> DaggerConfig:
     """The config round `r` fits with: a loss option that starts late (the tight weighting, the speed
     expectile) holds its plain value in the rounds before its start."""
@@ -313,6 +312,7 @@ def fit_config(cfg: DaggerConfig, r: int) -> DaggerConfig:
     return dataclasses.replace(cfg, **{k: plain for k, (start, plain) in late.items() if r < start})
 
 
+# --- checkpoints -------------------------------------------------------------------------------
 def _save(path: Path, payload: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(payload, tmp)

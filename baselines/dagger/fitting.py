@@ -291,6 +291,6 @@ def disagreement(net: LocalRegionNet, episodes: list[dict], cfg) -> float:
     with torch.no_grad():
         for b0 in range(0, len(episodes), cfg.batch_episodes):
             for pred, labels, _, _ in _windows(net, episodes[b0:b0 + cfg.batch_episodes], cfg.window):
-                total += float(((pred - labels) ** 2).sum(-1).sum())
+                total += float(imitation_error(pred, labels).sum())  # the plain error, whatever the fit weighs
                 n += len(labels)
     return total / max(n, 1)

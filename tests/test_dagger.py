@@ -348,6 +348,29 @@ def test_shrink_and_perturb_moves_each_weight_that_share_of_the_way_to_a_fresh_i
             dagger.main(["--shrink-perturb", bad, "--run-dir", "/nonexistent"])
 
 
+def test_embed_dropout_drops_picture_features_only_and_never_when_driving():
+    torch.manual_seed(0)
+    net = LocalRegionNet().eval()
+    emb = torch.rand(4000, net.lstm.input_size) + 0.5  # no zeros of its own
+    out = fitting.dropped_pictures(net, emb, 0.25)
+    pictures = net.cfg.rgb_embed + net.cfg.depth_embed
+    assert torch.equal(out[:, pictures:], emb[:, pictures:])  # target, V(t-1), R(t-1): never dropped
+    dropped = out[:, :pictures] == 0
+    assert 0.23 < dropped.float().mean() < 0.27
+    assert torch.allclose(out[:, :pictures][~dropped], (emb[:, :pictures] / 0.75)[~dropped])
+    # the fit's windows drop; disagreement (how the student is measured) and acting do not
+    rng = np.random.default_rng(3)
+    pool = [_fake_episode(rng, 12) for _ in range(3)]
+    with torch.no_grad():
+        plain = torch.cat([p for p, *_ in fitting._windows(net, pool, window=8)])
+        again = torch.cat([p for p, *_ in fitting._windows(net, pool, window=8)])
+        noisy = torch.cat([p for p, *_ in fitting._windows(net, pool, window=8, embed_dropout=0.5)])
+    assert torch.equal(plain, again) and not torch.allclose(plain, noisy)
+    for bad in ("1", "-0.1"):
+        with pytest.raises(SystemExit):
+            dagger.main(["--embed-dropout", bad, "--run-dir", "/nonexistent"])
+
+
 def test_recycling_dormant_units_revives_them_and_leaves_the_output_unchanged():
     rng = np.random.default_rng(11)
     pool = [_fake_episode(rng, 20) for _ in range(6)]
@@ -576,17 +599,18 @@ def test_averaged_student_acts_ships_and_resumes_exactly(tmp_path, capsys):
 
 
 
-def test_plasticity_options_run_resume_exactly_and_differ_from_the_plain_run(tmp_path):
-    """Shrink-and-perturb's fresh init and the recycled units' sample are drawn from the checkpointed
-    RNGs: a run cut after round 1 ends where an uncut one does, and not where the plain run does."""
+def test_fitting_options_run_resume_exactly_and_differ_from_the_plain_run(tmp_path):
+    """Shrink-and-perturb's fresh init, the recycled units' sample and the dropout masks are drawn
+    from the checkpointed RNGs: a run cut after round 1 ends where an uncut one does, and not where the plain run does."""
     cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=2, expert_episodes=3, episodes_per_round=2,
                               check_episodes=1, validation_episodes=1, min_rounds=0, max_episode_steps=40,
                               workers=1, epochs_per_round=1, shrink_perturb=0.3, recycle_dormant=0.1,
-                              wandb_mode="disabled")
+                              embed_dropout=0.2, wandb_mode="disabled")
     dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "whole")))
     dagger.train(dataclasses.replace(cfg, rounds=1, run_dir=str(tmp_path / "cut")))
     dagger.train(dataclasses.replace(cfg, run_dir=str(tmp_path / "cut")))
-    dagger.train(dataclasses.replace(cfg, shrink_perturb=0.0, recycle_dormant=0.0, run_dir=str(tmp_path / "plain")))
+    dagger.train(dataclasses.replace(cfg, shrink_perturb=0.0, recycle_dormant=0.0, embed_dropout=0.0,
+                                     run_dir=str(tmp_path / "plain")))
     a, b, plain = (torch.load(tmp_path / n / "last.pt", weights_only=False)["model"] for n in ("whole", "cut", "plain"))
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert any(not torch.equal(a[k], plain[k]) for k in a)

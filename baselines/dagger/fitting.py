@@ -5,7 +5,7 @@ here collects, validates or saves.
 
 `cfg` below is a `train.DaggerConfig` (or anything with its fitting fields: `epochs_per_round`,
 `fit_samples_per_round`, `batch_episodes`, `window`, `mirror`, `camera_jitter`, `target_jitter`, `max_grad_norm`;
-`tight_weight`, `tight_clearance` and `speed_expectile` where it has them; `lr` and `weight_decay` for
+`tight_weight`, `tight_clearance`, `speed_expectile` and `embed_dropout` where it has them; `lr` and `weight_decay` for
 `optimizer`).
 """
 
@@ -117,12 +117,12 @@ def jittered_targets(target: np.ndarray, pose: np.ndarray, spans: list, offsets:
 
 
 def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[tuple] | None = None,
-             offsets: np.ndarray | None = None):
+             offsets: np.ndarray | None = None, embed_dropout: float = 0.0):
     """Yield (squashed mean actions, normalised labels, LSTM outputs, spans) of every real step,
     `window` steps at a time, whole episodes from a zero LSTM state; the state is carried (detached)
     across windows. `spans` lists the window's (episode j, first step, end step) in row order.
     `jitter` (`camera_jitter`, one per episode) changes the frames the CNNs see, `offsets`
-    (`target_offsets`) the target input."""
+    (`target_offsets`) the target input, `embed_dropout` drops picture features (`dropped_pictures`)."""
     length = max(len(e["label"]) for e in batch)
     valid = torch.zeros(length, len(batch), dtype=torch.bool)
     for j, e in enumerate(batch):
@@ -140,11 +140,21 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[t
         x = preprocess(obs)
         j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `spans`
         emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
-        emb[t_idx, j_idx] = net.embed(x)
+        emb[t_idx, j_idx] = dropped_pictures(net, net.embed(x), embed_dropout) if embed_dropout > 0 else net.embed(x)
         feat, state = net.lstm(emb, state)
         feat = feat[t_idx, j_idx]
         yield torch.tanh(net.mean(feat)), normalised(torch.as_tensor(gather(batch, spans, "label"))), feat, spans
         state = (state[0].detach(), state[1].detach())
+
+
+def dropped_pictures(net: LocalRegionNet, emb: torch.Tensor, p: float) -> torch.Tensor:
+    """`emb` (rows, E) with its RGB and depth embedding units dropped out at rate `p` (survivors scaled
+    by 1 / (1 - p), so the network that drives, without dropout, sees the same mean); the target,
+    V(t-1) and R(t-1) inputs are never dropped, since no picture stands in for them. Training only:
+    the student fits its 40 training targets better than new ones, and a feature it cannot count on
+    being there is one it cannot use to tell one training target's pictures from another's."""
+    pictures = net.cfg.rgb_embed + net.cfg.depth_embed
+    return torch.cat([torch.nn.functional.dropout(emb[:, :pictures], p, training=True), emb[:, pictures:]], 1)
 
 
 def mirrored(episode: dict) -> dict:
@@ -327,6 +337,7 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
         raise ValueError("target_jitter moves each episode's target in the world frame, which needs the recorded "
                          "poses; this pool has episodes without 'pose' (saved before poses were kept): fit it with target_jitter=0")
     tight, expectile = getattr(cfg, "tight_weight", 0.0), getattr(cfg, "speed_expectile", 0.5)
+    dropout = getattr(cfg, "embed_dropout", 0.0)
     if tight > 0 and any("clearance" not in e for e in pool):
         raise ValueError("tight_weight weighs each step by its clearance, which this pool's episodes collected "
                          "without it do not have: collect with tight_weight > 0 from round 0, or fit with tight_weight=0")
@@ -338,7 +349,7 @@ def fit(net: LocalRegionNet, opt, pool: list[dict], cfg, rng: np.random.Generato
         batch = [mirrored(pool[i]) if cfg.mirror and rng.random() < 0.5 else pool[i] for i in idx]
         jitter = camera_jitter(len(batch), cfg.camera_jitter, rng) if cfg.camera_jitter > 0 else None
         offsets = target_offsets(len(batch), cfg.target_jitter, rng) if cfg.target_jitter > 0 else None
-        for pred, labels, feat, spans in _windows(net, batch, cfg.window, jitter, offsets):
+        for pred, labels, feat, spans in _windows(net, batch, cfg.window, jitter, offsets, dropout):
             err = imitation_error(pred, labels, expectile)
             if tight > 0:  # a weighted mean: the step size stays that of the plain loss
                 w = tightness_weights(gather(batch, spans, "clearance"), tight, cfg.tight_clearance)

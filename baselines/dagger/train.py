@@ -20,6 +20,7 @@ privileged cost-to-go expert (`expert.py`), which labels every state the student
    weights over fitting steps is the student that drives the next round, is validated and ships;
    with `camera_jitter`, each episode is fitted as a slightly shifted, re-tinted camera saw it;
    with `target_jitter`, its target input as if the target lay a little elsewhere (labels unchanged);
+   with `embed_dropout`, a share of the picture features is dropped in each fitting step (never when driving);
    with `speed_expectile` below 0.5, the speed term as an expectile loss: faster than the label costs
    more than slower, so the student slows where like-looking states' labels disagree (`imitation_error`);
    with `aux_scan_weight`, a training-only head also predicts from the LSTM's output a short-range
@@ -104,6 +105,7 @@ class DaggerConfig:
     lr: float = 5e-4
     weight_decay: float = 0.0  # > 0: AdamW's decoupled decay of the weight matrices (`fitting.optimizer`); 0: Adam
     recycle_dormant: float = 0.0  # > 0: before each round's fit after the first, CNN units this dormant (share of their layer's mean activation) are re-initialised (`fitting.recycle_dormant`)
+    embed_dropout: float = 0.0  # > 0: the fit drops the RGB and depth embedding units at this rate (`fitting.dropped_pictures`); never when driving
     shrink_perturb: float = 0.0  # > 0: before each round's fit after the first, the weights move this share of the way to a fresh init (`fitting.shrink_and_perturb`)
     max_grad_norm: float = 1.0
     validation_episodes: int = 50
@@ -712,6 +714,9 @@ def main(argv=None) -> None:
     if not 0 <= cfg.recycle_dormant < 1:
         p.error(f"--recycle-dormant must be in [0, 1) (0: off; 0.025 re-initialises CNN units whose mean activation "
                 f"is at most 2.5 % of their layer's mean), got {cfg.recycle_dormant}")
+    if not 0 <= cfg.embed_dropout < 1:
+        p.error(f"--embed-dropout must be in [0, 1) (0: off; 0.2 drops a fifth of the picture features in each "
+                f"fitting step, never when the student drives), got {cfg.embed_dropout}")
     if not 0 <= cfg.shrink_perturb < 1:
         p.error(f"--shrink-perturb must be in [0, 1) (0: off; 0.2 moves the weights a fifth of the way to a fresh "
                 f"initialisation before each round's fit), got {cfg.shrink_perturb}")

@@ -92,6 +92,30 @@ def test_cautious_expert_slows_only_near_obstacles(expert, occupancy):
             near += 1
 
 
+def test_turn_then_go_expert_stops_at_a_smaller_heading_error_and_turns_alike(expert, occupancy):
+    """`stop_heading_error` 0.35 rad: no speed at all beyond 20 degrees off the aim point, and less
+    speed below; the turn label never changes. The DAgger option refuses a heading error out of (0, pi]."""
+    sharp = CostToGoExpert(occupancy, stop_heading_error=0.35)
+    e = ep.episodes_for("FactoryNav-Region1-v0", "train")[0]
+    poses = [(x, y, yaw) for x, y, _ in _poses_along(e, every_m=1.0) for yaw in np.linspace(-math.pi, math.pi, 9)]
+    stopped = slower = 0
+    for x, y, yaw in poses:
+        a, b = expert.action(x, y, yaw, e["target"]), sharp.action(x, y, yaw, e["target"])
+        ax, ay = expert.aim_point(x, y, e["target"])
+        err = abs((math.atan2(ay - y, ax - x) - yaw + math.pi) % (2 * math.pi) - math.pi)
+        assert b[1] == a[1] and b[0] <= a[0]
+        if err >= 0.35:
+            assert b[0] == 0
+            stopped += a[0] > 0
+        elif a[0] > 0:
+            assert b[0] < a[0]
+            slower += 1
+    assert stopped >= 3 and slower >= 3, (stopped, slower)
+    for bad in ("0", "3.5"):
+        with pytest.raises(SystemExit):
+            dagger.main(["--expert-stop-heading-error", bad, "--run-dir", "/nonexistent"])
+
+
 def test_expert_labels_any_pose_fast(expert, occupancy):
     e = ep.episodes_for("FactoryNav-Region2-v0", "train")[0]
     expert.field(e["target"])  # one Dijkstra per target, then lookups

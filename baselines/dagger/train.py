@@ -99,6 +99,7 @@ class DaggerConfig:
     memory_reach: float = 3.0  # m: that scan's range (`NetConfig.memory_reach`)
     expert_min_clearance: float = 0.34  # the teacher's straight segments keep this much clearance (m)
     expert_slow_clearance: float = 0.0  # > 0: the teacher slows where its clearance is below this (m); 0: never
+    expert_stop_heading_error: float = 0.7  # rad: the teacher's speed falls linearly to 0 as its heading error reaches this (turn, then go)
     fit_threads: int = 1  # 2 only on an idle machine: beside any other busy process OpenMP threads collapse (2,705 -> 371 samples/s measured)
     batch_episodes: int = 16
     window: int = 32
@@ -147,7 +148,8 @@ def _worker_init(cfg_dict: dict, episodes_path: str | None) -> None:
               train_env=make_env(cfg.task, split="train", episodes_path=episodes_path, **kw),
               val_env=make_env(cfg.task, split="validation", **kw))
     _W["expert"] = CostToGoExpert(_W["train_env"].unwrapped.occupancy, min_clearance=cfg.expert_min_clearance,
-                                  slow_clearance=cfg.expert_slow_clearance or None)
+                                  slow_clearance=cfg.expert_slow_clearance or None,
+                                  stop_heading_error=cfg.expert_stop_heading_error)
     _W["train_targets"] = sorted({tuple(e["target"]) for e in _W["train_env"].unwrapped.episodes})
     if cfg.aux_scan_weight > 0:
         from factorynav.tasks.lidar import GridLidar
@@ -714,6 +716,9 @@ def main(argv=None) -> None:
     if not 0 <= cfg.recycle_dormant < 1:
         p.error(f"--recycle-dormant must be in [0, 1) (0: off; 0.025 re-initialises CNN units whose mean activation "
                 f"is at most 2.5 % of their layer's mean), got {cfg.recycle_dormant}")
+    if not 0 < cfg.expert_stop_heading_error <= math.pi:
+        p.error(f"--expert-stop-heading-error must be in (0, pi] radians (the heading error at which the teacher's "
+                f"speed reaches 0; 0.7 as before, 0.35: it turns on the spot beyond 20 degrees), got {cfg.expert_stop_heading_error}")
     if not 0 <= cfg.embed_dropout < 1:
         p.error(f"--embed-dropout must be in [0, 1) (0: off; 0.2 drops a fifth of the picture features in each "
                 f"fitting step, never when the student drives), got {cfg.embed_dropout}")

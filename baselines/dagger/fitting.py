@@ -152,7 +152,8 @@ def dropped_pictures(net: LocalRegionNet, emb: torch.Tensor, p: float) -> torch.
     by 1 / (1 - p), so the network that drives, without dropout, sees the same mean); the target,
     V(t-1) and R(t-1) inputs are never dropped, since no picture stands in for them. Training only:
     the student fits its 40 training targets better than new ones, and a feature it cannot count on
-    being there is one it cannot use to tell one training target's pictures from another's."""
+    being there is one it cannot use to tell one training target's pictures from another's. In
+    region 1, at 0.2, it nearly collapsed the loop and then trailed the plain run (the campaign record)."""
     pictures = net.cfg.rgb_embed + net.cfg.depth_embed
     return torch.cat([torch.nn.functional.dropout(emb[:, :pictures], p, training=True), emb[:, pictures:]], 1)
 

@@ -101,8 +101,7 @@ def test_turn_then_go_expert_stops_at_a_smaller_heading_error_and_turns_alike(ex
     stopped = slower = 0
     for x, y, yaw in poses:
         a, b = expert.action(x, y, yaw, e["target"]), sharp.action(x, y, yaw, e["target"])
-        ax, ay = expert.aim_point(x, y, e["target"])
-        err = abs((math.atan2(ay - y, ax - x) - yaw + math.pi) % (2 * math.pi) - math.pi)
+        err = abs(expert.heading_error(x, y, yaw, e["target"]))
         assert b[1] == a[1] and b[0] <= a[0]
         if err >= 0.35:
             assert b[0] == 0

@@ -108,9 +108,13 @@ class CostToGoExpert:
                 aim = p
         return aim
 
-    def action(self, x: float, y: float, yaw: float, target) -> np.ndarray:
+    def heading_error(self, x: float, y: float, yaw: float, target) -> float:
+        """Signed angle (rad, counter-clockwise positive) from the robot's heading to its aim point."""
         ax, ay = self.aim_point(x, y, target)
-        err = (math.atan2(ay - y, ax - x) - yaw + math.pi) % (2 * math.pi) - math.pi
+        return (math.atan2(ay - y, ax - x) - yaw + math.pi) % (2 * math.pi) - math.pi
+
+    def action(self, x: float, y: float, yaw: float, target) -> np.ndarray:
+        err = self.heading_error(x, y, yaw, target)
         w = float(np.clip(self.turn_gain * err, -ACTION_HIGH[1], ACTION_HIGH[1]))
         slow = max(0.0, 1.0 - abs(err) / self.stop_heading_error)
         v = float(ACTION_HIGH[0]) * slow * min(1.0, 0.5 + math.dist((x, y), target))

@@ -140,7 +140,8 @@ def _windows(net: LocalRegionNet, batch: list[dict], window: int, jitter: list[t
         x = preprocess(obs)
         j_idx, t_idx = valid[t0:t1].T.nonzero(as_tuple=True)  # episode-major, the order of `spans`
         emb = torch.zeros(t1 - t0, len(batch), net.lstm.input_size)
-        emb[t_idx, j_idx] = dropped_pictures(net, net.embed(x), embed_dropout) if embed_dropout > 0 else net.embed(x)
+        rows = net.embed(x)
+        emb[t_idx, j_idx] = dropped_pictures(net, rows, embed_dropout) if embed_dropout > 0 else rows
         feat, state = net.lstm(emb, state)
         feat = feat[t_idx, j_idx]
         yield torch.tanh(net.mean(feat)), normalised(torch.as_tensor(gather(batch, spans, "label"))), feat, spans

@@ -60,7 +60,7 @@ from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAM
                                                  disagreement, fit, optimizer, recycle_dormant,
                                                  shrink_and_perturb)
 from factorynav.baselines.depth_memory import memory_for
-from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, LocalRegionNet, NetConfig, acting_step, preprocess
+from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, SHAPE_LIMITS, LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.factory_plan import ROBOT_RADIUS
 from factorynav.tasks.robot import ACTION_HIGH, ACTION_LOW
 
@@ -581,6 +581,8 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
     options = " ".join(f"--{k.replace('_', '-')} {','.join(map(str, v)) if isinstance(v, (list, tuple)) else v}"
                        for k, v in last["config"].items()
                        if k != "net" and (k in ("task", "seed", "run_dir") or v != defaults.get(k)))
+    options += "".join(f" --net-{k.replace('_', '-')} {v}" for k, v in last["config"].get("net", {}).items()
+                       if k in SHAPE_LIMITS and v != defaults["net"][k])
     if "refit" in st:  # a fresh student fitted on a finished run's pool (refit.py)
         from factorynav.baselines.dagger.refit import RefitConfig
 
@@ -677,7 +679,7 @@ def config_from_dict(d: dict) -> DaggerConfig:
 
 
 def main(argv=None) -> None:
-    from factorynav.baselines.lstm_ppo.train import _flag
+    from factorynav.baselines.lstm_ppo.train import _flag, add_net_options, pop_net_options
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     for f in dataclasses.fields(DaggerConfig):
@@ -690,11 +692,15 @@ def main(argv=None) -> None:
             continue
         kind = int if f.name in ("max_episode_steps", "total_env_steps") else str if default is None else _flag if isinstance(default, bool) else type(default)
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
+    add_net_options(p, list(SHAPE_LIMITS))  # the student's widths and depth; Fig. 1's layers either way
     p.add_argument("--ship", action="store_true", help="after training, copy the best model into the shipped models")
     p.add_argument("--ship-only", action="store_true", help="ship --run-dir's best model without training")
     args = vars(p.parse_args(argv))
     ship_after, ship_only = args.pop("ship"), args.pop("ship_only")
-    cfg = DaggerConfig(**args)
+    try:
+        cfg = DaggerConfig(**args, net=pop_net_options(args, list(SHAPE_LIMITS)))
+    except ValueError as e:
+        p.error(str(e))
     if not cfg.action_noise >= 0:
         p.error(f"--action-noise must be >= 0 (a standard deviation in normalised action units), got {cfg.action_noise}")
     if not 0 <= cfg.ema_decay < 1:

@@ -30,6 +30,10 @@ VECTOR_DIM = 6
 MEMORY_KEY = "memory_scan"  # the observation key of a memory input (`depth_memory.MemoryScan.add_to`)
 
 
+# the network's sizes (Fig. 1 draws the layers, the paper states no widths) and what each accepts
+SHAPE_LIMITS = {"rgb_embed": 1024, "depth_embed": 1024, "lstm_hidden": 1024, "lstm_layers": 4}
+
+
 @dataclass(frozen=True)
 class NetConfig:
     rgb_embed: int = 128
@@ -50,6 +54,10 @@ class NetConfig:
     action_dist: str = "clipped_gaussian"
 
     def __post_init__(self):
+        for name, most in SHAPE_LIMITS.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= most:
+                raise ValueError(f"{name} must be a whole number in [1, {most}], got {v!r}")
         if self.std_units not in ("physical", "normalised"):
             raise ValueError(f"std_units must be 'physical' or 'normalised', got {self.std_units!r}")
         if self.action_dist not in ACTION_DISTRIBUTIONS:

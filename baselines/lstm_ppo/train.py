@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent, task_region
-from factorynav.baselines.lstm_ppo.model import LocalRegionNet, NetConfig, acting_step, preprocess
+from factorynav.baselines.lstm_ppo.model import SHAPE_LIMITS, LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.baselines.lstm_ppo.recurrent_batches import (chunk_starts, compute_gae, gather, gather_state,
                                                    minibatches)
 from factorynav.baselines.lstm_ppo.shaping import PotentialShaping, check_clearance_terms
@@ -152,6 +152,12 @@ def resume_checkpoint(last: Path, task: str, net, opt) -> dict | None:
     ck = load_checkpoint(last)
     if ck["config"]["task"] != task:
         raise ValueError(f"{last} belongs to a run on {ck['config']['task']}, not {task}")
+    saved = dict(dataclasses.asdict(NetConfig()), **ck["config"].get("net", {}))
+    shape = [*SHAPE_LIMITS, "memory_beams"]
+    if any(saved[k] != getattr(net.cfg, k) for k in shape):
+        raise ValueError(f"{last} holds a network of {', '.join(f'{k} {saved[k]}' for k in shape)}; this run asks for "
+                         f"{', '.join(f'{k} {getattr(net.cfg, k)}' for k in shape)}: resume with the run's own "
+                         f"network options (its config.json) or start a new --run-dir")
     net.load_state_dict(ck["model"])
     opt.load_state_dict(ck["optimizer"])
     return ck
@@ -591,6 +597,20 @@ def _flag(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+def add_net_options(p: argparse.ArgumentParser, names: list[str]) -> None:
+    """The network's fields `names` as --net-<name> options (the PPO and DAgger trainers)."""
+    defaults = NetConfig()
+    for name in names:
+        default = getattr(defaults, name)
+        p.add_argument("--net-" + name.replace("_", "-"), dest="net_" + name, type=type(default), default=default,
+                       metavar=type(default).__name__.upper())
+
+
+def pop_net_options(args: dict, names: list[str]) -> NetConfig:
+    """Takes `add_net_options`' values out of the parsed `args`; a bad value is NetConfig's ValueError."""
+    return NetConfig(**{name: args.pop("net_" + name) for name in names})
+
+
 def parse_config(argv=None) -> TrainConfig:
     """The command line (every TrainConfig field as --name, the network's as --net-name) -> TrainConfig."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -601,15 +621,12 @@ def parse_config(argv=None) -> TrainConfig:
         default = f.default
         kind = hints.get(f.name) or (str if default is None else _flag if isinstance(default, bool) else type(default))
         p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=default, metavar=kind.__name__.strip("_").upper())
-    # the network's options as --net-<name>; not the memory input: the vector envs carry no memory scan
-    net_fields = [f for f in dataclasses.fields(NetConfig) if not f.name.startswith("memory_")]
-    for f in net_fields:
-        p.add_argument("--net-" + f.name.replace("_", "-"), dest="net_" + f.name, type=type(f.default),
-                       default=f.default, metavar=type(f.default).__name__.upper())
+    # not the memory input: the vector envs carry no memory scan
+    net_names = [f.name for f in dataclasses.fields(NetConfig) if not f.name.startswith("memory_")]
+    add_net_options(p, net_names)
     args = vars(p.parse_args(argv))
     try:
-        net = NetConfig(**{f.name: args.pop("net_" + f.name) for f in net_fields})
-        cfg = TrainConfig(**args, net=net)
+        cfg = TrainConfig(**args, net=pop_net_options(args, net_names))
         if cfg.extra_starts and not cfg.channel_curriculum:
             raise ValueError(f"--extra-starts {cfg.extra_starts} adds to the channel curriculum; "
                              "it takes --channel-curriculum true")

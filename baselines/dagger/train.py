@@ -698,7 +698,8 @@ def main(argv=None) -> None:
     args = vars(p.parse_args(argv))
     ship_after, ship_only = args.pop("ship"), args.pop("ship_only")
     try:
-        cfg = DaggerConfig(**args, net=pop_net_options(args, list(SHAPE_LIMITS)))
+        net = pop_net_options(args, list(SHAPE_LIMITS))  # first: **args must no longer hold them
+        cfg = DaggerConfig(**args, net=net)
     except ValueError as e:
         p.error(str(e))
     if not cfg.action_noise >= 0:

@@ -626,7 +626,8 @@ def parse_config(argv=None) -> TrainConfig:
     add_net_options(p, net_names)
     args = vars(p.parse_args(argv))
     try:
-        cfg = TrainConfig(**args, net=pop_net_options(args, net_names))
+        net = pop_net_options(args, net_names)  # first: **args must no longer hold them
+        cfg = TrainConfig(**args, net=net)
         if cfg.extra_starts and not cfg.channel_curriculum:
             raise ValueError(f"--extra-starts {cfg.extra_starts} adds to the channel curriculum; "
                              "it takes --channel-curriculum true")

@@ -921,3 +921,30 @@ def test_tight_weight_weighs_steps_near_obstacles_and_nothing_else():
     for argv in (["--tight-weight", "-1"], ["--tight-clearance", "0.2"], ["--tight-from-round", "-1"]):
         with pytest.raises(SystemExit):
             dagger.main([*argv, "--run-dir", "/nonexistent"])
+
+
+def test_student_size_options_reach_its_checkpoint_and_command_and_a_resume_of_another_size_is_refused(tmp_path, capsys):
+    from factorynav.baselines.dagger.agent import LSTMDaggerAgent
+    from factorynav.baselines.lstm_ppo.model import NetConfig
+
+    for bad in (0, -4, 2048, 1.5, True):
+        with pytest.raises(ValueError, match=r"lstm_hidden must be a whole number in \[1, 1024\]"):
+            NetConfig(lstm_hidden=bad)
+    with pytest.raises(ValueError, match=r"lstm_layers must be a whole number in \[1, 4\]"):
+        NetConfig(lstm_layers=5)
+    with pytest.raises(SystemExit):
+        dagger.main(["--net-lstm-hidden", "0", "--run-dir", "/nonexistent"])
+    assert "lstm_hidden must be a whole number in [1, 1024], got 0" in capsys.readouterr().err
+    small = NetConfig(rgb_embed=16, depth_embed=8, lstm_hidden=24)
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=1, expert_episodes=2, episodes_per_round=1,
+                              check_episodes=1, validation_episodes=1, min_rounds=0, max_episode_steps=30, workers=1,
+                              epochs_per_round=1, run_dir=str(tmp_path / "run"), wandb_mode="disabled", net=small)
+    dagger.train(cfg)
+    meta = dagger.ship(tmp_path / "run", tmp_path / "models")
+    assert "--net-rgb-embed 16 --net-depth-embed 8 --net-lstm-hidden 24" in meta["command"]
+    assert "--net-lstm-layers" not in meta["command"]  # the default is not repeated
+    agent = LSTMDaggerAgent(checkpoint=str(tmp_path / "models" / "region1.pt"))
+    assert agent.net.cfg == small and agent.net.lstm.hidden_size == 24
+    with pytest.raises(ValueError, match="holds a network of rgb_embed 16, depth_embed 8, lstm_hidden 24, lstm_layers 2, "
+                                         "memory_beams 0; this run asks for .*lstm_hidden 32"):
+        dagger.train(dataclasses.replace(cfg, rounds=2, net=dataclasses.replace(small, lstm_hidden=32)))

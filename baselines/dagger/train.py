@@ -4,8 +4,8 @@
 
 The student is the unchanged Fig. 1 network (`LocalRegionNet`, unless `memory_beams`, see 2. below;
 `--net-*` change its widths, not its layers; the task's observation only: it never sees the map, its
-pose or a geodesic). The teacher is the
-privileged cost-to-go expert (`expert.py`), which labels every state the student visits. Each round:
+pose or a geodesic). The teacher is the privileged cost-to-go expert (`expert.py`), which labels
+every state the student visits. Each round:
 
 1. collect: episodes of the region's training curriculum (training targets, late starts, channel
    jobs; `lstm_ppo/curriculum.py`) driven by a per-step mixture, the expert with probability beta and

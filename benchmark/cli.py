@@ -6,6 +6,7 @@
     factorynav render-episode --task T ...   just a first-person strip of one episode
     factorynav speed                         env steps/s against the raw-SAPIEN ceiling
     factorynav generate-episodes --check     regenerate the episodes and compare with the shipped file
+    factorynav validation-pool               many more validation episodes, for selection near the ceiling
     factorynav agents                        the registered agents (built-in, decorated, plug-ins)
     factorynav evaluate --agent A --task T   evaluate one agent on one task and split (resumable)
     factorynav benchmark --agent A           evaluate on all five tasks and both splits
@@ -155,6 +156,32 @@ def cmd_generate_episodes(args) -> None:
     print(json.dumps(payload["episode_stats"], indent=1))
 
 
+def cmd_validation_pool(args) -> None:
+    from factorynav.tasks import episodes as ep
+
+    if args.full_map_episodes < 1:
+        raise CliError(f"--full-map-episodes must be at least 1, got {args.full_map_episodes}")
+    payload = ep.validation_pool(ep.load(), full_map_episodes=args.full_map_episodes, seed=args.seed)
+    out = Path(args.out)
+    _writable_file(out, "--out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    ep.write(payload, out)
+    counts = ", ".join(f"{t} {len(v['validation'])}" for t, v in payload["tasks"].items())
+    print(f"{out} (content hash {payload['content_hash'][:12]}): {counts} validation episodes")
+
+
+def _episodes_file(path: str, task: str, split: str) -> str:
+    """A derived episodes file for `evaluate`, checked before any worker starts."""
+    from factorynav.tasks import episodes as ep
+
+    payload = ep.load(path)  # EpisodeFileError names what is wrong with it
+    have = sorted(payload["tasks"].get(task, {}))
+    if split not in have:
+        raise CliError(f"--episodes-file {path} has no {split!r} episodes for {task}; "
+                       f"it has {have or 'none for this task'}")
+    return path
+
+
 def _parse_kwargs(text: str | None) -> dict:
     if not text:
         return {}
@@ -250,6 +277,8 @@ def cmd_evaluate(args) -> None:
     _check_choice(args.task, _task_ids(), "task")
     _check_choice(args.split, list(ep.SPLITS), "split")
     cfg = _eval_config(args, args.task, args.split, args.out)
+    if args.episodes_file:
+        cfg.episodes_file = _episodes_file(args.episodes_file, args.task, args.split)
     _writable_file(cfg.results_path(), "--out")
     summary = evaluate(cfg)
     print(f"{args.agent} on {args.task}/{args.split}: {format_summary(summary)}")
@@ -546,6 +575,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--check", action="store_true", help="only check that generation reproduces the shipped file")
     s.set_defaults(func=cmd_generate_episodes)
 
+    s = sub.add_parser("validation-pool", help="a derived file of validation episodes, every (start, validation "
+                       "target) pair of each region: selection near the ceiling, with `evaluate --episodes-file`")
+    s.add_argument("--out", default="outputs/validation_pool_v2.json")
+    s.add_argument("--full-map-episodes", type=int, default=400, help="sampled full-map pairs (default 400, `VALIDATION_POOL_FULL_MAP`)")
+    s.add_argument("--seed", type=int, default=0, help="the full-map sample's seed")
+    s.set_defaults(func=cmd_validation_pool)
+
     s = sub.add_parser("agents", help="list the registered agents")
     s.set_defaults(func=cmd_agents)
 
@@ -555,6 +591,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="results file (.jsonl); an existing one is resumed")
     s.add_argument("--video", default=None, help="episode indices to record as MP4, e.g. 0,5")
     s.add_argument("--video-dir", default=None)
+    s.add_argument("--episodes-file", default=None,
+                   help="a derived episodes file (e.g. from `factorynav validation-pool`) instead of the shipped one")
     _add_eval_args(s)
     s.set_defaults(func=cmd_evaluate)
 

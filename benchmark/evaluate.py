@@ -47,6 +47,9 @@ class EvalConfig:
     task: str
     split: str = "heldout"
     episodes: int | None = None  # the first N of the task's episodes (None: all)
+    # None: the shipped episodes. A derived file (e.g. `factorynav validation-pool`) is for
+    # selection and studies; its hash goes into the header, so its results never pass for the shipped.
+    episodes_file: str | None = None
     seed: int = 0
     workers: int = 1
     ray_address: str | None = None  # shard episodes over Ray actors instead of local processes
@@ -67,7 +70,8 @@ class EvalConfig:
         if self.out:
             return Path(self.out)
         safe = self.agent.replace(":", "_").replace("/", "_")
-        return Path(DEFAULT_RESULTS_DIR) / safe / f"{self.task}-{self.split}-seed{self.seed}.jsonl"
+        episodes = f"-{Path(self.episodes_file).stem}" if self.episodes_file else ""
+        return Path(DEFAULT_RESULTS_DIR) / safe / f"{self.task}-{self.split}{episodes}-seed{self.seed}.jsonl"
 
 
 def _check_action(action) -> np.ndarray:
@@ -232,7 +236,7 @@ def _worker_init(cfg: EvalConfig):
     _W["agent"] = build_agent(cfg.agent, **cfg.agent_kwargs)
     from factorynav.tasks import make_env
 
-    _W["env"] = make_env(cfg.task, split=cfg.split)
+    _W["env"] = make_env(cfg.task, split=cfg.split, episodes_path=cfg.episodes_file)
     _W["agent"].bind_task(cfg.task)
     _W["cfg"] = cfg
 
@@ -421,7 +425,8 @@ def evaluate(cfg: EvalConfig) -> dict:
     from factorynav.tasks.make import check_task_id
 
     check_task_id(cfg.task)
-    all_eps = episode_data.episodes_for(cfg.task, cfg.split)
+    episodes_file = cfg.episodes_file or episode_data.DEFAULT_EPISODES_PATH
+    all_eps = episode_data.episodes_for(cfg.task, cfg.split, episodes_file)
     n = len(all_eps) if cfg.episodes is None else cfg.episodes
     if not 1 <= n <= len(all_eps):
         raise ValueError(f"episodes must be between 1 and {len(all_eps)} for {cfg.task}/{cfg.split}, got {n}")
@@ -437,7 +442,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     header = results_io.make_header(agent_name=probe.name, agent_spec=cfg.agent, agent_version=str(probe.version),
                                     privileged=bool(probe.privileged), localized=bool(probe.localized), checkpoint_hash=probe.checkpoint_hash,
                                     agent_kwargs=cfg.agent_kwargs, task=cfg.task, split=cfg.split,
-                                    seed=cfg.seed, episodes_hash=episode_data.episodes_hash())
+                                    seed=cfg.seed, episodes_hash=episode_data.episodes_hash(episodes_file))
     path = cfg.results_path()
     done = results_io.open_for_append(path, header)
     todo = [i for i in range(n) if i not in done]

@@ -135,6 +135,12 @@ def _stats(values) -> dict:
             "min": round(float(v.min()), 3), "max": round(float(v.max()), 3), "n": int(v.size)}
 
 
+def _fits_region_task(path, region: int, cfg: GenerationConfig) -> bool:
+    """A region task's episode: reachable, within the geodesic bounds, and inside its region."""
+    return (path is not None and cfg.min_geodesic <= path_length(path) <= cfg.max_region_geodesic
+            and set(_regions_along(path)) == {region})
+
+
 def generate(cfg: GenerationConfig = GenerationConfig()) -> dict:
     plan = fp.build_plan(cfg.plan_seed)
     occ = occupancy_for(cfg.plan_seed)
@@ -171,13 +177,8 @@ def generate(cfg: GenerationConfig = GenerationConfig()) -> dict:
                 if (st, tg) in seen:
                     continue
                 path = trees[st].path(tg)
-                if path is None:
+                if not _fits_region_task(path, region.index, cfg):
                     continue
-                glen = path_length(path)
-                if not cfg.min_geodesic <= glen <= cfg.max_region_geodesic:
-                    continue
-                if set(_regions_along(path)) != {region.index}:
-                    continue  # a region task stays inside its region
                 seen.add((st, tg))
                 eps.append(_episode_record(f"R{region.index}-{split}-{len(eps):03d}", st, tg, path, occ))
             if len(eps) < cfg.episodes_per_split:
@@ -252,6 +253,45 @@ def derive(base: dict, tasks: dict[str, dict[str, list]], purpose: str) -> dict:
     return payload
 
 
+VALIDATION_POOL_FULL_MAP = 400  # the full map's pairs number thousands; a seeded sample of them
+
+
+def validation_pool(base: dict, full_map_episodes: int = VALIDATION_POOL_FULL_MAP, seed: int = 0) -> dict:
+    """A derived file of validation episodes only, many more than the split's 100: for a region task
+    every (start pose, validation target) pair that the generation would accept, which is the
+    population the split's episodes are drawn from; for the full map a seeded sample of its pairs,
+    every ordered pair of regions equally often. Selection near the ceiling needs it: 100 episodes
+    cannot tell 95 % from 99 % apart. Held-out targets never enter it."""
+    cfg = GenerationConfig(**base["generation"])
+    occ = occupancy_for(cfg.plan_seed)
+    starts = {int(r): [tuple(s) for s in v] for r, v in base["starts"].items()}
+    targets = {int(r): [(*t["xy"], t["id"]) for t in v["validation"]] for r, v in base["targets"].items()}
+    trees = {st: PathTree(occ, st) for v in starts.values() for st in v}
+    tasks: dict[str, dict[str, list]] = {}
+    for r in sorted(starts):
+        eps = tasks.setdefault(task_id_for_region(r), {}).setdefault("validation", [])
+        for st in starts[r]:
+            for tg in targets[r]:
+                path = trees[st].path(tg)
+                if _fits_region_task(path, r, cfg):
+                    eps.append(_episode_record(f"R{r}-vpool-{len(eps):03d}", st, tg, path, occ))
+    rng = np.random.default_rng(seed)
+    pairs = [(a, b) for a in sorted(starts) for b in sorted(starts) if a != b]
+    eps, seen, k = [], set(), 0
+    while len(eps) < full_map_episodes:
+        a, b = pairs[k % len(pairs)]
+        k += 1
+        st = starts[a][rng.integers(len(starts[a]))]
+        tg = targets[b][rng.integers(len(targets[b]))]
+        path = None if (st, tg) in seen else trees[st].path(tg)
+        if path is not None:
+            seen.add((st, tg))
+            eps.append(_episode_record(f"F-vpool-{len(eps):03d}", st, tg, path, occ))
+    tasks[FULL_TASK_ID] = {"validation": eps}
+    return derive(base, tasks, purpose=f"validation pool: every region's (start, validation target) pairs, "
+                                       f"{full_map_episodes} sampled full-map pairs (seed {seed})")
+
+
 def path_episode(ep_id: str, start, target, occ: OccupancyMap, tree: "PathTree | None" = None) -> dict | None:
     """An episode record from a start pose (x, y, yaw) and a target (x, y, target_id), with its
     geodesic path; None when the target cannot be reached from the start."""
@@ -310,6 +350,8 @@ def episodes_for(task_id: str, split: str, path: str | Path = DEFAULT_EPISODES_P
         raise ValueError(f"unknown split {split!r}; accepted: {list(SPLITS)}")
     if task_id not in payload["tasks"]:
         raise ValueError(f"no episodes for task {task_id!r}; the file has {sorted(payload['tasks'])}")
+    if split not in payload["tasks"][task_id]:
+        raise ValueError(f"{path} has no {split!r} episodes for {task_id}; it has {sorted(payload['tasks'][task_id])}")
     return payload["tasks"][task_id][split]
 
 

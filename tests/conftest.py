@@ -41,3 +41,14 @@ def episodes_payload():
     from factorynav.tasks import episodes
 
     return episodes.load()
+
+
+@pytest.fixture(scope="session")
+def validation_pool_file(tmp_path_factory, episodes_payload):
+    """The validation pool, written once (its region part plans paths from all 40 starts: ~25 s);
+    a small full-map sample keeps it quick."""
+    from factorynav.tasks import episodes
+
+    path = tmp_path_factory.mktemp("pool") / "validation_pool.json"
+    episodes.write(episodes.validation_pool(episodes_payload, full_map_episodes=24), path)
+    return path

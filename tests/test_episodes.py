@@ -136,3 +136,30 @@ def test_episodes_for_rejects_bad_names():
     with pytest.raises(ValueError, match="no episodes for task"):
         ep.episodes_for("FactoryNav-Region9-v0", "train")
     assert math.isfinite(ep.episodes_for("FactoryNav-Full-v0", "heldout")[0]["geodesic_distance"])
+
+
+def test_validation_pool_is_every_eligible_validation_pair_and_nothing_else(validation_pool_file, episodes_payload):
+    pool = ep.load(validation_pool_file)  # a derived file that loads like any other
+    assert pool["derived_from"] == episodes_payload["content_hash"] != pool["content_hash"]
+    cfg = ep.GenerationConfig(**episodes_payload["generation"])
+    for tid, by_split in pool["tasks"].items():
+        assert list(by_split) == ["validation"], tid  # held-out and training targets never enter it
+        eps = by_split["validation"]
+        region = TASKS[tid].region
+        targets = {t["id"] for r, v in episodes_payload["targets"].items()
+                   if region is None or int(r) == region for t in v["validation"]}
+        assert {e["target_id"] for e in eps} <= targets
+        pairs = {(tuple(e["start"]), e["target_id"]) for e in eps}
+        assert len(pairs) == len(eps) and len({e["episode_id"] for e in eps}) == len(eps)
+        split = episodes_payload["tasks"][tid]["validation"]
+        if region is None:
+            assert len(eps) == 24
+            legs = [(e["start_region"], e["target_region"]) for e in eps]
+            assert all(a != b for a, b in legs) and len(set(legs)) == 12  # every ordered pair of regions, twice
+            continue
+        # the population the split's 100 episodes were drawn from: it holds them all, and each
+        # of its episodes passes the generation's own rules
+        assert {(tuple(e["start"]), e["target_id"]) for e in split} <= pairs
+        assert all(cfg.min_geodesic <= e["geodesic_distance"] <= cfg.max_region_geodesic
+                   and e["start_region"] == e["target_region"] == region and not e["channels_crossed"] for e in eps)
+        assert 350 < len(eps) <= 10 * 40

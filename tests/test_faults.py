@@ -453,3 +453,30 @@ def test_a_verification_record_marks_the_run_verified_for_those_bytes_only(tmp_p
     assert built["headers"][0]["verification"]["results_sha256"] == rec["results_sha256"]
     res.write_text(res.read_text().replace('"wall_time_s": ', '"wall_time_s": 1', 1))  # other bytes
     assert verification_of(res) is None
+
+
+def test_an_evaluation_on_a_derived_episodes_file_names_it_and_never_passes_for_the_shipped(
+        tmp_path, capsys, validation_pool_file):
+    pool = ep.load(validation_pool_file)
+    out = tmp_path / "pool.jsonl"
+    argv = ["evaluate", "--agent", "random", "--task", "FactoryNav-Region1-v0", "--split", "validation",
+            "--episodes", "2", "--no-progress", "--wandb-mode", "disabled", "--episodes-file", validation_pool_file]
+    code, stdout, err = _main(argv + ["--out", out], capsys)
+    assert code == 0 and "(2 episodes)" in stdout, err
+    run = rio.read_run(out)
+    assert run.header["episodes_hash"] == pool["content_hash"] != ep.episodes_hash()
+    assert [r["episode_id"] for r in run.records] == ["R1-vpool-000", "R1-vpool-001"]
+    with pytest.raises(rio.ResultsError, match="is not the shipped episodes'"):
+        rio.validate_file(out)  # so no table or leaderboard takes it
+    # its default name says which file; the shipped episodes' name stays free
+    cfg = EvalConfig(agent="random", task="FactoryNav-Region1-v0", split="validation",
+                     episodes_file=str(validation_pool_file))
+    assert cfg.results_path().name == "FactoryNav-Region1-v0-validation-validation_pool-seed0.jsonl"
+    # bad files and splits: one line each, naming what is there
+    (tmp_path / "junk.json").write_text("[1, 2]")
+    for extra, reason in [(["--split", "heldout"], "has no 'heldout' episodes for FactoryNav-Region1-v0; it has ['validation']"),
+                          (["--episodes-file", tmp_path / "none.json"], "episodes file not found"),
+                          (["--episodes-file", tmp_path / "junk.json"], "is not a FactoryNav episodes file")]:
+        code, _, err = _main(argv + extra + ["--out", tmp_path / "bad.jsonl"], capsys)
+        assert code == 2 and err.count("\n") == 1 and reason in err, (extra, err)
+    assert not (tmp_path / "bad.jsonl").exists()

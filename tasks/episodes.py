@@ -260,7 +260,7 @@ def validation_pool(base: dict, full_map_episodes: int = VALIDATION_POOL_FULL_MA
     """A derived file of validation episodes only, many more than the split's 100: for a region task
     every (start pose, validation target) pair that the generation would accept, which is the
     population the split's episodes are drawn from; for the full map a seeded sample of its pairs,
-    every ordered pair of regions equally often. Selection near the ceiling needs it: 100 episodes
+    the ordered pairs of regions in turn (as the generation draws the split). Selection near the ceiling needs it: 100 episodes
     cannot tell 95 % from 99 % apart. Held-out targets never enter it."""
     cfg = GenerationConfig(**base["generation"])
     occ = occupancy_for(cfg.plan_seed)

@@ -45,10 +45,10 @@ def episodes_payload():
 
 @pytest.fixture(scope="session")
 def validation_pool_file(tmp_path_factory, episodes_payload):
-    """The validation pool, written once (its region part plans paths from all 40 starts: ~25 s);
-    a small full-map sample keeps it quick."""
+    """The validation pool as `factorynav validation-pool` writes it, made once (it plans paths from
+    all 40 starts: ~25 s)."""
     from factorynav.tasks import episodes
 
     path = tmp_path_factory.mktemp("pool") / "validation_pool.json"
-    episodes.write(episodes.validation_pool(episodes_payload, full_map_episodes=24), path)
+    episodes.write(episodes.validation_pool(episodes_payload), path)
     return path

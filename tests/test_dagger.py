@@ -948,3 +948,21 @@ def test_student_size_options_reach_its_checkpoint_and_command_and_a_resume_of_a
     with pytest.raises(ValueError, match="holds a network of rgb_embed 16, depth_embed 8, lstm_hidden 24, lstm_layers 2, "
                                          "memory_beams 0; this run asks for .*lstm_hidden 32"):
         dagger.train(dataclasses.replace(cfg, rounds=2, net=dataclasses.replace(small, lstm_hidden=32)))
+
+
+def test_a_model_chosen_on_the_validation_pool_says_so_and_names_the_pool_the_code_makes(tmp_path, validation_pool_file):
+    from factorynav import shipped
+    from factorynav.baselines.dagger.train import write_models_readme
+    from factorynav.tasks import episodes as ep
+
+    shipped_dir = shipped.models("lstm_dagger")
+    for meta in shipped_dir.glob("*/meta.json"):
+        (tmp_path / meta.parent.name).mkdir()
+        (tmp_path / meta.parent.name / "meta.json").write_text(meta.read_text())
+    text = write_models_readme(tmp_path).read_text()
+    assert text == (shipped_dir / "README.md").read_text()  # the shipped README is generated, nothing typed in
+    chosen = json.loads((shipped_dir / "region1" / "meta.json").read_text())["selected_on"]
+    assert chosen["episodes_hash"] == ep.load(validation_pool_file)["content_hash"]  # the pool the code makes today
+    assert chosen["episodes"] == len(ep.episodes_for("FactoryNav-Region1-v0", "validation", validation_pool_file))
+    assert f"region1 was chosen among several runs' students on {chosen['episodes']} episodes" in text
+    assert chosen["episodes_hash"][:12] in text

@@ -153,9 +153,11 @@ def test_validation_pool_is_every_eligible_validation_pair_and_nothing_else(vali
         assert len(pairs) == len(eps) and len({e["episode_id"] for e in eps}) == len(eps)
         split = episodes_payload["tasks"][tid]["validation"]
         if region is None:
-            assert len(eps) == 24
+            assert len(eps) == ep.VALIDATION_POOL_FULL_MAP
             legs = [(e["start_region"], e["target_region"]) for e in eps]
-            assert all(a != b for a, b in legs) and len(set(legs)) == 12  # every ordered pair of regions, twice
+            assert all(a != b for a, b in legs)
+            counts = [legs.count(leg) for leg in set(legs)]
+            assert len(counts) == 12 and max(counts) - min(counts) <= 4  # the ordered pairs of regions in turn
             continue
         # the population the split's 100 episodes were drawn from: it holds them all, and each
         # of its episodes passes the generation's own rules

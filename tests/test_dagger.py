@@ -682,7 +682,7 @@ def test_log_is_cut_back_to_the_checkpoint(tmp_path):
     assert [json.loads(x)["round"] for x in log.read_text().splitlines()] == [1, 2]
 
 
-def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its_lineage(tmp_path, capsys):
+def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its_lineage(tmp_path, capsys, validation_pool_file):
     from factorynav import shipped
     from factorynav.baselines.dagger import fine_tune
     from factorynav.baselines.lstm_ppo.agent import LSTMPPOAgent
@@ -722,6 +722,21 @@ def test_ppo_fine_tuning_starts_from_the_shipped_dagger_model_and_ships_with_its
     assert all(torch.equal(v, load_checkpoint(parent)["model"][k]) for k, v in shipped_parent["model"].items())
     assert meta["best_update"] == "parent" and meta["env_steps_cumulative"] == dagger_meta["env_steps_total"] + state["global_step"]
     assert "| DAgger parent |" in (tmp_path / "models" / "README.md").read_text()
+    # gated on the validation pool instead: its own results files, and the pool's hash in the record and README
+    from factorynav.benchmark.results import read_run
+    from factorynav.tasks import episodes as ep
+
+    pool_hash = ep.load(validation_pool_file)["content_hash"]
+    on_pool = fine_tune.validation_gate(2, tmp_path / "ft", workers=1, episodes=2, episodes_file=validation_pool_file)
+    assert (on_pool["episodes_hash"], on_pool["episodes_in_file"]) == (pool_hash, 392)
+    pool_results = tmp_path / "ft" / "region2" / f"validation_parent-{validation_pool_file.stem}.jsonl"
+    assert read_run(pool_results).header["episodes_hash"] == pool_hash
+    fine_tune.ship(2, tmp_path / "ft", out_dir=tmp_path / "models", gate=on_pool)
+    assert f"(2 ep. of `validation_pool.json`, hash `{pool_hash[:12]}`)" in (tmp_path / "models" / "README.md").read_text()
+    assert fine_tune.main(["--regions", "2", "--gate-only", "--run-root", str(tmp_path / "ft"),
+                           "--gate-episodes-file", str(tmp_path / "nowhere.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fine_tune: error:") and "nowhere.json" in err and len(err.strip().splitlines()) == 1
     assert LSTMPPOAgent(checkpoint=str(tmp_path / "models" / "region2.pt")).checkpoint_hash
     assert fine_tune.main(["--regions", "9", "--ship-only"]) == 2
     assert "unknown regions [9]" in capsys.readouterr().err

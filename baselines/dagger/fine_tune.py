@@ -67,25 +67,38 @@ def run_config(region: int, run_root: Path, seed: int | None = None, action_dist
     return cfg
 
 
-def validation_gate(region: int, run_root: Path, workers: int = 2, episodes: int | None = None) -> dict:
+def validation_gate(region: int, run_root: Path, workers: int = 2, episodes: int | None = None,
+                    episodes_file: str | Path | None = None) -> dict:
     """The fine-tuned `best.pt` against its DAgger parent on every validation episode of the region.
     The fine-tuned model wins only with a higher success rate, or the same with a higher SPL: at a
     tie the parent stays, since PPO then bought nothing measurable. Each side's results file is kept
-    in the run (`validation_<side>.jsonl`), so an interrupted gate resumes and a finished one is free."""
+    in the run (`validation_<side>.jsonl`), so an interrupted gate resumes and a finished one is free.
+    `episodes_file` gates on a derived file's validation episodes instead (`factorynav
+    validation-pool`: a parent near 99 % of the split's 100 leaves nothing a fine-tuning can show
+    there); the gate's record then names the file's hash."""
     from factorynav.benchmark.evaluate import EvalConfig, evaluate
+    from factorynav.tasks import episodes as ep
 
+    task = task_id_for_region(region)
     run_dir = Path(run_root) / f"region{region}"
+    source = {}
+    if episodes_file is not None:  # a file without this task's validation episodes is refused here, in one line
+        n = len(ep.episodes_for(task, "validation", episodes_file))
+        source = dict(episodes_file=Path(episodes_file).name, episodes_hash=ep.episodes_hash(episodes_file),
+                      episodes_in_file=n)
     scores = {}
     for side, ck in (("parent", run_dir / "parent.pt"), ("fine_tuned", run_dir / "best.pt")):
         if not ck.is_file():
             raise FileNotFoundError(f"{ck} is missing: run the fine-tuning of region {region} first")
-        s = evaluate(EvalConfig(agent=PARENT_RECIPE, agent_kwargs={"checkpoint": str(ck)}, task=task_id_for_region(region),
-                                split="validation", episodes=episodes, workers=workers, out=str(run_dir / f"validation_{side}.jsonl"),
-                                progress=False))
+        cfg = EvalConfig(agent=PARENT_RECIPE, agent_kwargs={"checkpoint": str(ck)}, task=task, split="validation",
+                         episodes=episodes, workers=workers, progress=False,
+                         episodes_file=None if episodes_file is None else str(episodes_file),
+                         out=str(run_dir / f"validation_{side}{'-' + Path(episodes_file).stem if episodes_file else ''}.jsonl"))
+        s = evaluate(cfg)
         scores[side] = dict(success=s["success_rate"], spl=s["spl"], collision=s["collision_rate"], episodes=s["episodes"])
     ft, pa = scores["fine_tuned"], scores["parent"]
     wins = (ft["success"], ft["spl"]) > (pa["success"], pa["spl"])
-    return dict(scores, ships="fine_tuned" if wins else "parent")
+    return dict(scores, **source, ships="fine_tuned" if wins else "parent")
 
 
 def ship(region: int, run_root: Path, out_dir: Path | None = None, gate: dict | None = None) -> dict:
@@ -138,8 +151,11 @@ def write_models_readme(out_dir: Path) -> Path:
         m = json.loads(path.read_text())
         dagger = m.get("parent", {})
         g = m.get("validation_gate")
-        gate = (f"{g['parent']['success']:.0%} / {g['parent']['collision']:.0%} → "
-                f"{g['fine_tuned']['success']:.0%} / {g['fine_tuned']['collision']:.0%} | "
+        on = (f" ({g['parent']['episodes']} ep. of `{g['episodes_file']}`, hash `{g['episodes_hash'][:12]}`)"
+              if g and g.get("episodes_file") else "")
+        pct = ".1%" if on else ".0%"  # a pool's few hundred episodes resolve a tenth of a point
+        gate = (f"{g['parent']['success']:{pct}} / {g['parent']['collision']:{pct}} → "
+                f"{g['fine_tuned']['success']:{pct}} / {g['fine_tuned']['collision']:{pct}}{on} | "
                 f"{'fine-tuned' if g['ships'] == 'fine_tuned' else 'DAgger parent'}") if g else "— | fine-tuned (ungated)"
         rows.append(f"| {path.parent.name} | {m['task']} | {dagger.get('env_steps_total', 0):,} | "
                     f"{m['env_steps_total']:,} | {cumulative_env_steps(m):,} | {dagger.get('expert_labels_total', 0):,} | "
@@ -157,7 +173,7 @@ def write_models_readme(out_dir: Path) -> Path:
         "time count the fine-tuning run either way. `region<N>/` holds the run's log, episodes and",
         "`meta.json`, whose `parent` is the DAgger run and `validation_gate` the gate's scores.", "",
         "| model | task | DAgger env steps | PPO env steps | env steps (all) | expert labels | wall time | "
-        "best update | validation gate (100 ep.) | ships | code |",
+        "best update | validation gate (100 ep. unless named) | ships | code |",
         "|---|---|---:|---:|---:|---:|---:|---:|---|---|---|", *rows, "", "Commands, in the order they ran:", "",
         *[f"    {c}" for c in commands], ""])
     path = Path(out_dir) / "README.md"
@@ -174,6 +190,8 @@ def main(argv=None) -> int:
     p.add_argument("--gate-only", action="store_true", help="only run the validation gate of the finished runs "
                    "and print it (ships nothing)")
     p.add_argument("--workers", type=int, default=2, help="evaluation processes of the validation gate")
+    p.add_argument("--gate-episodes-file", metavar="PATH", help="gate on this derived file's validation episodes "
+                   "(`factorynav validation-pool`) instead of the split's 100")
     p.add_argument("--lr", type=float, default=FINE_TUNE["lr"], help=f"learning rate (default {FINE_TUNE['lr']})")
     p.add_argument("--action-dist", choices=ACTION_DISTRIBUTIONS, default="clipped_gaussian",
                    help="the policy's action distribution while fine-tuning (default clipped_gaussian, as the "
@@ -204,12 +222,12 @@ def main(argv=None) -> int:
                 train(TrainConfig(**run_config(r, Path(args.run_root), action_dist=args.action_dist, **overrides)))
         if args.ship or args.ship_only or args.gate_only:
             for r in regions:
-                gate = validation_gate(r, Path(args.run_root), workers=args.workers)
+                gate = validation_gate(r, Path(args.run_root), workers=args.workers, episodes_file=args.gate_episodes_file)
                 if args.gate_only:
                     print(f"region {r}: " + ", ".join(
-                        f"{side.replace('_', '-')} {g['success']:.0%} success, SPL {g['spl']:.3f}, {g['collision']:.0%} "
-                        f"collisions" for side, g in gate.items() if side != "ships") + f" -> the {gate['ships']} model wins",
-                          flush=True)
+                        f"{side.replace('_', '-')} {gate[side]['success']:.1%} success, SPL {gate[side]['spl']:.3f}, "
+                        f"{gate[side]['collision']:.1%} collisions" for side in ("parent", "fine_tuned"))
+                          + f" ({gate['parent']['episodes']} episodes) -> the {gate['ships']} model wins", flush=True)
                 else:
                     meta = ship(r, Path(args.run_root), gate=gate)
                     print(f"region {r}: validation parent {gate['parent']['success']:.0%}, fine-tuned "

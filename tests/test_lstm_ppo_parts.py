@@ -535,7 +535,9 @@ def test_cpu_budget_reports_each_part_and_the_ceiling_they_imply(capsys):
                                          out).groups()]
     assert all(v > 0 for v in parts) and abs(sum(parts[:3]) - parts[3]) < 0.02
     ceiling = int(re.search(r"all busy: (\d+) env steps/s", out).group(1))
-    assert abs(ceiling - 2000 / parts[3]) <= 1
+    # the printed total is rounded to 0.01 ms and the ceiling to a whole step: on a fast machine
+    # (2.5 ms a step) that rounding alone moves 2000 / total by more than one step
+    assert 2000 / (parts[3] + 0.005) - 0.5 <= ceiling <= 2000 / (parts[3] - 0.005) + 0.5
     for bad in (["--updates", "0"], ["--task", "FactoryNav-Region9-v0"]):
         with pytest.raises(SystemExit):
             cpu_budget.main(bad)

@@ -170,18 +170,6 @@ def cmd_validation_pool(args) -> None:
     print(f"{out} (content hash {payload['content_hash'][:12]}): {counts} validation episodes")
 
 
-def _episodes_file(path: str, task: str, split: str) -> str:
-    """A derived episodes file for `evaluate`, checked before any worker starts."""
-    from factorynav.tasks import episodes as ep
-
-    payload = ep.load(path)  # EpisodeFileError names what is wrong with it
-    have = sorted(payload["tasks"].get(task, {}))
-    if split not in have:
-        raise CliError(f"--episodes-file {path} has no {split!r} episodes for {task}; "
-                       f"it has {have or 'none for this task'}")
-    return path
-
-
 def _parse_kwargs(text: str | None) -> dict:
     if not text:
         return {}
@@ -277,8 +265,9 @@ def cmd_evaluate(args) -> None:
     _check_choice(args.task, _task_ids(), "task")
     _check_choice(args.split, list(ep.SPLITS), "split")
     cfg = _eval_config(args, args.task, args.split, args.out)
-    if args.episodes_file:
-        cfg.episodes_file = _episodes_file(args.episodes_file, args.task, args.split)
+    if args.episodes_file:  # checked before any worker starts; episodes_for names what the file lacks
+        ep.episodes_for(args.task, args.split, args.episodes_file)
+        cfg.episodes_file = args.episodes_file
     _writable_file(cfg.results_path(), "--out")
     summary = evaluate(cfg)
     print(f"{args.agent} on {args.task}/{args.split}: {format_summary(summary)}")

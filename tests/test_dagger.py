@@ -979,5 +979,56 @@ def test_a_model_chosen_on_the_validation_pool_says_so_and_names_the_pool_the_co
     chosen = json.loads((shipped_dir / "region1" / "meta.json").read_text())["selected_on"]
     assert chosen["episodes_hash"] == ep.load(validation_pool_file)["content_hash"]  # the pool the code makes today
     assert chosen["episodes"] == len(ep.episodes_for("FactoryNav-Region1-v0", "validation", validation_pool_file))
-    assert f"region1 was chosen among several runs' students on {chosen['episodes']} episodes" in text
+    assert f"region1 was chosen on {chosen['episodes']} episodes of the validation pool" in text
     assert chosen["episodes_hash"][:12] in text
+
+
+def test_kept_rounds_are_the_best_checked_and_the_pool_choice_ships_only_past_the_shipped_model(tmp_path, capsys, validation_pool_file):
+    from factorynav.baselines.dagger import pool_selection
+    from factorynav.benchmark.results import read_run
+    from factorynav.tasks import episodes as ep
+
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=3, expert_episodes=4, episodes_per_round=2,
+                              check_episodes=1, validation_episodes=2, min_rounds=0, max_episode_steps=60, patience=9,
+                              stop_at=1.01, keep_rounds=2, workers=1, epochs_per_round=2, run_dir=str(tmp_path / "run"),
+                              wandb_mode="disabled")
+    dagger.train(cfg)
+    rows = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    ranked = sorted(rows, key=lambda r: (-r["validation_success"], -r["validation_spl"], r["round"]))
+    kept = pool_selection.kept_rounds(tmp_path / "run" / "rounds")
+    assert sorted(kept) == sorted(r["round"] for r in ranked[:2])  # the two best checks, the earlier at a tie
+    assert sorted(p.name for p in (tmp_path / "run" / "rounds").glob("*.pt")) == [f"round_{r:02d}.pt" for r in sorted(kept)]
+    for r in kept:  # each file is the student that was checked in that round
+        snap = torch.load(tmp_path / "run" / "rounds" / f"round_{r:02d}.pt", weights_only=True)
+        assert snap["update"] == r and kept[r]["success"] == next(x["validation_success"] for x in rows if x["round"] == r)
+    record = pool_selection.select_on_pool(tmp_path / "run", validation_pool_file, workers=1, episodes=2)
+    assert set(record["scores"]) == {f"round_{r:02d}" for r in kept} | {"shipped"}
+    assert record["episodes_hash"] == ep.load(validation_pool_file)["content_hash"] and record["episodes_in_file"] == 390
+    results = tmp_path / "run" / "pool" / f"shipped-{validation_pool_file.stem}.jsonl"
+    assert read_run(results).header["episodes_hash"] == record["episodes_hash"]  # the pool's results, never a table's
+    assert json.loads((tmp_path / "run" / "pool_selection.json").read_text()) == record
+    won = record["scores"][record["winner"]]
+    assert all((won["success"], won["spl"]) >= (s["success"], s["spl"]) for k, s in record["scores"].items() if k != "shipped")
+    assert record["beats_shipped"] == ((won["success"], won["spl"]) > (record["scores"]["shipped"]["success"], record["scores"]["shipped"]["spl"]))
+    # the winner ships with what chose it, in its meta and the generated README
+    meta = dagger.ship(tmp_path / "run", tmp_path / "models", best_name=pool_selection.pool_best(tmp_path / "run", record).name)
+    assert meta["best_round"] == int(record["winner"][6:]) and meta["validation_episodes_at_best"] == 2
+    assert meta["selected_on"]["episodes_hash"] == record["episodes_hash"] and meta["selected_on"]["rule"] == pool_selection.RULE
+    assert f"region1 was chosen on 2 episodes of the validation pool" in (tmp_path / "models" / "README.md").read_text()
+    # bad input: one line, what was wrong
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        pool_selection.main(["--run-dir", str(tmp_path / "run"), "--episodes-file", str(tmp_path / "nowhere.json")])
+    assert "nowhere.json does not exist" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        pool_selection.main(["--run-dir", str(tmp_path / "nothing"), "--episodes-file", str(validation_pool_file)])
+    assert "is not a DAgger run folder" in capsys.readouterr().err
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    shutil.copy(tmp_path / "run" / "config.json", plain / "config.json")
+    assert pool_selection.main(["--run-dir", str(plain), "--episodes-file", str(validation_pool_file)]) == 2
+    err = capsys.readouterr().err
+    assert "--keep-rounds" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit):
+        dagger.main(["--keep-rounds", "-1", "--run-dir", str(tmp_path / "never")])
+    assert "--keep-rounds must be >= 0" in capsys.readouterr().err

@@ -32,7 +32,9 @@ every state the student visits. Each round:
 3. validate: the greedy student on `validation_episodes` of the task's *validation* split, with the
    benchmark's own `run_episode`; the best validation success (ties: the better SPL) is kept as `best.pt` (the paper's rule
    "new-target success decides whether training goes on", on targets the scores never use), and the
-   run stops after `patience` rounds without improvement or at `stop_at` validation success.
+   run stops after `patience` rounds without improvement or at `stop_at` validation success; with
+   `keep_rounds`, the students of that many best-checked rounds stay in `rounds/`, for a choice on a
+   larger validation pool after the run (`pool_selection`).
 
 Collection and validation run in `workers` processes. After every round the run writes `last.pt`
 (network, optimizer, counters, RNG state) and the round's data (`data/round_NN/`, memory-mapped when read) atomically; a
@@ -60,6 +62,7 @@ import torch
 from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAMS, ScanAuxiliary, WeightAverage,
                                                  disagreement, fit, optimizer, recycle_dormant,
                                                  shrink_and_perturb)
+from factorynav.baselines.dagger.pool_selection import keep_round
 from factorynav.baselines.depth_memory import memory_for
 from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, SHAPE_LIMITS, LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.factory_plan import ROBOT_RADIUS
@@ -111,6 +114,7 @@ class DaggerConfig:
     shrink_perturb: float = 0.0  # > 0: before each round's fit after the first, the weights move this share of the way to a fresh init (`fitting.shrink_and_perturb`)
     max_grad_norm: float = 1.0
     validation_episodes: int = 50
+    keep_rounds: int = 0  # > 0: the weights of this many best-checked rounds stay in rounds/, for `pool_selection`
     patience: int = 4  # rounds without a better validation success before stopping
     stop_at: float = 0.98  # validation success that ends training (after min_rounds)
     min_rounds: int = 8
@@ -496,6 +500,10 @@ def train(cfg: DaggerConfig) -> dict:
                 _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng, average, scan))
             else:
                 state["rounds_since_best"] += 1
+            if cfg.keep_rounds > 0:
+                keep_round(run_dir / "rounds", dict(model=acting.state_dict(), config=dataclasses.asdict(cfg),
+                                                    update=r + 1, state=dict(state), recipe="dagger"),
+                           val, val_spl, n_val, cfg.keep_rounds)
             row = dict(round=r + 1, beta=beta, episodes=len(episodes), env_steps=state["env_steps"],
                        expert_labels=state["expert_steps"], relabelled_steps=relabelled_steps, pool_steps=int(sum(len(e["label"]) for e in pool)),
                        disagreement_before_fit=before, loss=loss, validation_success=val, validation_spl=val_spl,
@@ -544,17 +552,18 @@ def _rescore_best(run_dir: Path, workers, cfg: DaggerConfig, n_val: int) -> tupl
     return val, spl
 
 
-def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
+def ship(run_dir: str | Path, models_dir: Path | None = None, best_name: str = "best.pt") -> dict:
     """Copy a finished run's best model (weights, config, counters; no optimizer) to
     `models_dir/region<N>.pt` (a full-map run: `global.pt`, the equal-budget ablation), its log and a
-    meta.json (command, steps, expert labels, wall time)."""
+    meta.json (command, steps, expert labels, wall time). `best_name`: another checkpoint of the run
+    to ship instead of `best.pt` (`pool_selection`'s `pool_best.pt`)."""
     from factorynav.baselines.dagger.agent import DAGGER_MODELS_DIR
     from factorynav.baselines.lstm_ppo.train import load_checkpoint
     from factorynav.benchmark.results import code_revision
     from factorynav.tasks.registration import TASKS
 
     run_dir, models_dir = Path(run_dir), Path(models_dir or DAGGER_MODELS_DIR)
-    best, last = load_checkpoint(run_dir / "best.pt"), load_checkpoint(run_dir / "last.pt")
+    best, last = load_checkpoint(run_dir / best_name), load_checkpoint(run_dir / "last.pt")
     cfg = config_from_dict(best["config"])
     if cfg.net.memory_beams and models_dir.resolve() == Path(DAGGER_MODELS_DIR).resolve():
         raise ValueError(f"{run_dir}'s student reads a memory scan (memory_beams {cfg.net.memory_beams}), so it is not "
@@ -605,6 +614,8 @@ def ship(run_dir: str | Path, models_dir: Path | None = None) -> dict:
                 expert_labels_total=st["expert_steps"], student_steps_total=st["student_steps"],
                 **({"memory_beams": cfg.net.memory_beams} if cfg.net.memory_beams else {}),
                 rounds_total=st["round"], wall_s_total=round(st["wall_s"], 1))
+    if "selected_on" in best["state"]:
+        meta["selected_on"] = best["state"]["selected_on"]
     if "refit" in st:
         meta.update(refit_source=st["refit"]["source"], refit_chunk_at_best=best["state"]["chunk"])
     (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -619,8 +630,8 @@ def write_models_readme(models_dir: Path) -> Path:
     rows = [f"| {name} | {m['task']} | {m['seed']} | {m['rounds_total']} | {m['env_steps_total']:,} | "
             f"{m['expert_labels_total']:,} | {m['wall_s_total'] / 60:.0f} min | {m['best_round']} | "
             f"{m['validation_success_at_best']:.0%} ({m.get('validation_episodes_at_best', 50)} ep.) | `{(m['code_revision'] or '?')[:12]}` |" for name, m in metas.items()]
-    # a model chosen among runs after training says on what, and by which rule (`selected_on`)
-    selection = [f"{name} was chosen among several runs' students on {m['selected_on']['episodes']} episodes of the "
+    # a model chosen after training says on what, and by which rule (`selected_on`)
+    selection = [f"{name} was chosen on {m['selected_on']['episodes']} episodes of the "
                  f"validation pool (`{m['selected_on']['episodes_file']}`, hash `{m['selected_on']['episodes_hash'][:12]}`): "
                  f"{m['selected_on']['success']:.1%} success, SPL {m['selected_on']['spl']:.3f}; the rule: "
                  f"{m['selected_on']['rule']}." for name, m in metas.items() if m.get("selected_on")]
@@ -709,6 +720,9 @@ def main(argv=None) -> None:
         cfg = DaggerConfig(**args, net=net)
     except ValueError as e:
         p.error(str(e))
+    if cfg.keep_rounds < 0:
+        p.error(f"--keep-rounds must be >= 0 (0: keep no round's student; 3: the three best-checked, for "
+                f"`pool_selection`), got {cfg.keep_rounds}")
     if not cfg.action_noise >= 0:
         p.error(f"--action-noise must be >= 0 (a standard deviation in normalised action units), got {cfg.action_noise}")
     if not 0 <= cfg.ema_decay < 1:

@@ -1001,6 +1001,11 @@ def test_kept_rounds_are_the_best_checked_and_the_pool_choice_ships_only_past_th
     for r in kept:  # each file is the student that was checked in that round
         snap = torch.load(tmp_path / "run" / "rounds" / f"round_{r:02d}.pt", weights_only=True)
         assert snap["update"] == r and kept[r]["success"] == next(x["validation_success"] for x in rows if x["round"] == r)
+    # a stretch checked on another count keeps its own best rounds beside them, never ranked against them
+    dagger.train(dataclasses.replace(cfg, rounds=4, validation_episodes=3))
+    again = pool_selection.kept_rounds(tmp_path / "run" / "rounds")
+    assert again == {**kept, 4: again[4]} and again[4]["episodes"] == 3
+    kept = again
     record = pool_selection.select_on_pool(tmp_path / "run", validation_pool_file, workers=1, episodes=2)
     assert set(record["scores"]) == {f"round_{r:02d}" for r in kept} | {"shipped"}
     assert record["episodes_hash"] == ep.load(validation_pool_file)["content_hash"] and record["episodes_in_file"] == 390

@@ -3,7 +3,8 @@
 A run's `best.pt` is the round whose check on the split's 50 or 100 validation episodes was highest:
 the best of 15-25 noisy checks, which reads a few points above what that student scores on other
 validation targets (region 1: 99 % on the split's 100, 94.5-94.8 % on the pool's 290 others). With
-`--keep-rounds K` the trainer keeps the weights of the K best-checked rounds (`rounds/`); this step
+`--keep-rounds K` the trainer keeps the weights of the K best-checked rounds (`rounds/`; per
+validation count, when stretches check on different counts); this step
 scores each of them, and the region's shipped model beside them, on every episode of a larger
 validation file (`factorynav validation-pool`), and writes the record `pool_selection.json`. With
 `--ship` the run's winner replaces the shipped model only if it beats it there (success, a tie going
@@ -46,17 +47,20 @@ def kept_rounds(rounds_dir: Path) -> dict[int, dict]:
 
 
 def keep_round(rounds_dir: Path, snapshot: dict, success: float, spl: float, episodes: int, keep: int) -> None:
-    """Keep this round's student if its check ranks among the `keep` best so far (ties: SPL; an
-    equal check keeps the earlier round). The snapshot is written before the index names it, and a
-    dropped round's file is removed only after, so a kill at any point leaves the index true."""
+    """Keep this round's student if its check ranks among the `keep` best so far that were checked
+    on as many episodes (ties: SPL; an equal check keeps the earlier round). Checks on another count
+    (a stretch with another --validation-episodes) are not compared with it: they keep their own
+    best `keep`, and the pool compares them all. The snapshot is written before the index names it,
+    and a dropped round's file is removed only after, so a kill at any point leaves the index true."""
     rounds_dir = Path(rounds_dir)
     rounds_dir.mkdir(parents=True, exist_ok=True)
     kept = kept_rounds(rounds_dir)
     r = int(snapshot["update"])
     kept.pop(r, None)  # a round re-run after a resume replaces its own entry
     candidate = dict(success=float(success), spl=float(spl), episodes=int(episodes))
-    ranked = sorted([*kept.items(), (r, candidate)], key=lambda kv: (-kv[1]["success"], -kv[1]["spl"], kv[0]))
-    stay = dict(ranked[:keep])
+    same = [(k, v) for k, v in kept.items() if v["episodes"] == candidate["episodes"]]
+    ranked = sorted([*same, (r, candidate)], key=lambda kv: (-kv[1]["success"], -kv[1]["spl"], kv[0]))
+    stay = {k: v for k, v in kept.items() if v["episodes"] != candidate["episodes"]} | dict(ranked[:keep])
     if r in stay:
         tmp = rounds_dir / f"round_{r:02d}.tmp"
         torch.save(snapshot, tmp)

@@ -62,9 +62,9 @@ def keep_round(rounds_dir: Path, snapshot: dict, success: float, spl: float, epi
     ranked = sorted([*same, (r, candidate)], key=lambda kv: (-kv[1]["success"], -kv[1]["spl"], kv[0]))
     stay = {k: v for k, v in kept.items() if v["episodes"] != candidate["episodes"]} | dict(ranked[:keep])
     if r in stay:
-        tmp = rounds_dir / f"round_{r:02d}.tmp"
-        torch.save(snapshot, tmp)
-        os.replace(tmp, rounds_dir / f"round_{r:02d}.pt")
+        from factorynav.baselines.lstm_ppo.train import _save  # atomic: a kill mid-save leaves no torn file
+
+        _save(rounds_dir / f"round_{r:02d}.pt", snapshot)
     _write_json(rounds_dir / INDEX, {str(k): v for k, v in sorted(stay.items())})
     for k in set(kept) - set(stay):
         (rounds_dir / f"round_{k:02d}.pt").unlink(missing_ok=True)
@@ -76,8 +76,7 @@ def _score(agent: str, checkpoint: Path | None, task: str, episodes_file: Path, 
 
     kwargs = {} if checkpoint is None else {"checkpoint": str(checkpoint)}
     s = evaluate(EvalConfig(agent=agent, agent_kwargs=kwargs, task=task, split="validation", workers=workers,
-                            episodes=episodes,
-                            progress=False, episodes_file=str(episodes_file), out=str(out)))
+                            episodes=episodes, progress=False, episodes_file=str(episodes_file), out=str(out)))
     return dict(success=s["success_rate"], spl=s["spl"], collision=s["collision_rate"], timeout=s["timeout_rate"],
                 episodes=s["episodes"])
 
@@ -98,17 +97,18 @@ def select_on_pool(run_dir: str | Path, episodes_file: str | Path, workers: int 
     out_dir = run_dir / "pool"
     out_dir.mkdir(exist_ok=True)
     stem = episodes_file.stem
+    names = {r: f"round_{r:02d}" for r in sorted(kept)}
     scores = {}
-    for r in sorted(kept):
-        scores[f"round_{r:02d}"] = _score(agent, run_dir / "rounds" / f"round_{r:02d}.pt", task, episodes_file,
-                                          out_dir / f"round_{r:02d}-{stem}.jsonl", workers, episodes)
-        print(f"round {r}: {json.dumps(scores[f'round_{r:02d}'])}", flush=True)
+    for r, name in names.items():
+        scores[name] = _score(agent, run_dir / "rounds" / f"{name}.pt", task, episodes_file,
+                              out_dir / f"{name}-{stem}.jsonl", workers, episodes)
+        print(f"round {r}: {json.dumps(scores[name])}", flush=True)
     scores["shipped"] = _score(agent, None, task, episodes_file, out_dir / f"shipped-{stem}.jsonl", workers, episodes)
     print(f"shipped {agent}: {json.dumps(scores['shipped'])}", flush=True)
-    best = max((k for k in scores if k != "shipped"), key=lambda k: (scores[k]["success"], scores[k]["spl"], -int(k[6:])))
+    best = names[max(names, key=lambda r: (scores[names[r]]["success"], scores[names[r]]["spl"], -r))]  # a tie: the earlier round
     beats = (scores[best]["success"], scores[best]["spl"]) > (scores["shipped"]["success"], scores["shipped"]["spl"])
     record = dict(task=task, agent=agent, episodes_file=episodes_file.name, episodes_hash=ep.episodes_hash(episodes_file),
-                  episodes_in_file=n, kept_checks={f"round_{k:02d}": v for k, v in sorted(kept.items())},
+                  episodes_in_file=n, kept_checks={name: kept[r] for r, name in names.items()},
                   scores=scores, winner=best, beats_shipped=beats)
     _write_json(run_dir / "pool_selection.json", record)
     return record

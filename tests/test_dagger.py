@@ -1037,3 +1037,51 @@ def test_kept_rounds_are_the_best_checked_and_the_pool_choice_ships_only_past_th
     with pytest.raises(SystemExit):
         dagger.main(["--keep-rounds", "-1", "--run-dir", str(tmp_path / "never")])
     assert "--keep-rounds must be >= 0" in capsys.readouterr().err
+
+
+def test_a_warm_started_stretch_drives_from_its_first_round_on_a_borrowed_pool_and_counts_its_budget(tmp_path, capsys):
+    cfg = dagger.DaggerConfig(task="FactoryNav-Region1-v0", rounds=1, expert_episodes=3, episodes_per_round=2,
+                              check_episodes=1, validation_episodes=2, min_rounds=0, max_episode_steps=40,
+                              workers=1, epochs_per_round=2, run_dir=str(tmp_path / "a"), wandb_mode="disabled")
+    a = dagger.train(cfg)
+    b = dagger.train(dataclasses.replace(cfg, seed=1, run_dir=str(tmp_path / "b")))
+    warm = dataclasses.replace(cfg, seed=2, rounds=3, run_dir=str(tmp_path / "w"), init_from=str(tmp_path / "a" / "best.pt"),
+                               prior_pools=f"{tmp_path / 'a'},{tmp_path / 'b'}", keep_rounds=2, patience=9)
+    capsys.readouterr()
+    state = dagger.train(warm)
+    out = capsys.readouterr().out
+    assert "2 rounds borrowed" in out and "initial student" in out
+    rows = [json.loads(x) for x in (tmp_path / "w" / "log.jsonl").read_text().splitlines()]
+    assert [r["round"] for r in rows] == [2, 3]  # counted on from the initial student's round 1
+    assert all(r["beta"] == 0.0 for r in rows)  # no expert round: the student drives from the start
+    own = dagger._load_round(tmp_path / "w" / "data" / "round_01")
+    borrowed = sum(len(e["label"]) for d in ("a", "b") for e in dagger._load_round(tmp_path / d / "data" / "round_00"))
+    assert rows[0]["pool_steps"] == borrowed + sum(len(e["label"]) for e in own)
+    assert dagger.round_data(tmp_path / "w" / "data", 0) is None  # the initial student's own data is not this run's
+    # the budget: both borrowed runs' env steps (the initial student's run among them, counted once) and its own rounds
+    mine = sum(len(e["label"]) for k in (1, 2) for e in dagger._load_round(tmp_path / "w" / "data" / f"round_{k:02d}"))
+    assert state["env_steps"] == a["env_steps"] + b["env_steps"] + mine
+    first = torch.load(tmp_path / "a" / "best.pt", weights_only=False)
+    assert state["best_validation"] >= 0 and torch.load(tmp_path / "w" / "best.pt", weights_only=False)["state"]["round"] >= 1
+    # a resume reloads the borrowed rounds and does not count them again
+    more = dagger.train(dataclasses.replace(warm, rounds=4))
+    assert more["env_steps"] > state["env_steps"]
+    assert more["env_steps"] - state["env_steps"] == sum(len(e["label"]) for e in dagger._load_round(tmp_path / "w" / "data" / "round_03"))
+    assert json.loads((tmp_path / "w" / "log.jsonl").read_text().splitlines()[-1])["pool_steps"] > rows[-1]["pool_steps"]
+    assert first["config"]["task"] == warm.task
+    # bad input: a borrowed run of another teacher, a missing checkpoint, too few rounds, the run's own folder
+    other = json.loads((tmp_path / "b" / "config.json").read_text())
+    (tmp_path / "b" / "config.json").write_text(json.dumps(dict(other, expert_min_clearance=0.5)))
+    for argv, message in (
+            (["--prior-pools", str(tmp_path / "b")], "collected other data than this run would: expert_min_clearance 0.5"),
+            (["--init-from", str(tmp_path / "nothing.pt")], "--init-from: no checkpoint at"),
+            (["--init-from", str(tmp_path / "a" / "best.pt"), "--rounds", "1"], "--rounds counts from the initial student's round (1)"),
+            (["--prior-pools", str(tmp_path / "new")], "is not a DAgger run folder")):
+        with pytest.raises(SystemExit):
+            dagger.main(["--run-dir", str(tmp_path / "new"), *argv])
+        assert message in capsys.readouterr().err
+    (tmp_path / "b" / "config.json").write_text(json.dumps(other))
+    shutil.rmtree(tmp_path / "b" / "data" / "round_00")
+    with pytest.raises(SystemExit):
+        dagger.main(["--run-dir", str(tmp_path / "new"), "--max-episode-steps", "40", "--prior-pools", str(tmp_path / "b")])
+    assert "lacks rounds [0]" in capsys.readouterr().err

@@ -41,6 +41,8 @@ Collection and validation run in `workers` processes. After every round the run 
 killed run resumes at the last finished round with the log cut back to it. A resume on a machine
 without the data folder (only the committed checkpoint) continues with the rounds it finds (none:
 an empty pool), says which are missing, and its log's `pool_steps` shows what each fit saw.
+With `init_from` and `prior_pools` a new run starts from a finished student and fits on other runs'
+pooled rounds beside its own (`warm_start.py`: the checks, and a budget that counts them).
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ from factorynav.baselines.dagger.fitting import (HALF_RANGE, OBS_KEYS, SCAN_BEAM
                                                  disagreement, fit, optimizer, recycle_dormant,
                                                  shrink_and_perturb)
 from factorynav.baselines.dagger.pool_selection import keep_round
+from factorynav.baselines.dagger.warm_start import borrowed_rounds, start_state
 from factorynav.baselines.depth_memory import memory_for
 from factorynav.baselines.lstm_ppo.model import MEMORY_KEY, SHAPE_LIMITS, LocalRegionNet, NetConfig, acting_step, preprocess
 from factorynav.tasks.factory_plan import ROBOT_RADIUS
@@ -124,6 +127,8 @@ class DaggerConfig:
     max_episode_steps: int | None = None
     episodes_path: str | None = None  # default: the region's curriculum (training + channel jobs)
     total_env_steps: int | None = None  # stop once this many env steps are spent (an equal-budget run)
+    init_from: str | None = None  # a DAgger student checkpoint a new run starts from, student-driven (`warm_start`)
+    prior_pools: str = ""  # comma-separated folders of other runs of this task whose labelled rounds join the pool
     run_dir: str = "runs/dagger"
     wandb_mode: str = "offline"
     net: NetConfig = field(default_factory=NetConfig)
@@ -133,6 +138,8 @@ class DaggerConfig:
             self.net = dataclasses.replace(self.net, memory_beams=self.memory_beams, memory_reach=self.memory_reach)
 
     def beta(self, round_index: int) -> float:
+        if self.init_from:  # a warm start: its student already drives
+            return 0.0
         if round_index == 0:
             return 1.0
         return self.betas[round_index - 1] if round_index - 1 < len(self.betas) else 0.0
@@ -407,6 +414,8 @@ def train(cfg: DaggerConfig) -> dict:
     last = run_dir / "last.pt"
     scan = ScanAuxiliary(cfg.net.lstm_hidden, cfg.aux_scan_weight, cfg.lr) if cfg.aux_scan_weight > 0 else None
     ck = resume(last, cfg.task, net, opt, rng, cfg.lr, scan)
+    if ck is None and (cfg.init_from or cfg.prior_pools):
+        state.update(start_state(cfg, net))
     # the average starts from the student that acted last; a run that had one fits on from its own weights
     average = None
     if cfg.ema_decay > 0:
@@ -425,7 +434,7 @@ def train(cfg: DaggerConfig) -> dict:
         return state
     pool: list[dict] = []
     missing = []
-    for k in range(state["round"]):
+    for k in range(state.get("first_round", 0), state["round"]):  # a warm start has no rounds of its own before it
         f = round_data(run_dir / "data", k)
         if f is None:
             missing.append(k)
@@ -435,6 +444,11 @@ def train(cfg: DaggerConfig) -> dict:
         print(f"resuming without the data of {len(missing)} of {state['round']} rounds ({missing}; "
               f"not in {run_dir / 'data'}): the pool restarts from what is there, and every log row from "
               f"here on counts it in pool_steps", flush=True)
+    borrowed = borrowed_rounds(cfg)
+    for f in borrowed:
+        pool += _load_round(f)
+    if borrowed:
+        print(f"pool: {len(borrowed)} rounds borrowed from {cfg.prior_pools}; {len(pool)} episodes in all", flush=True)
     episodes_path = _training_episodes(cfg, run_dir)
     n_train = len(episodes_for(cfg.task, "train", episodes_path or DEFAULT_EPISODES_PATH))
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
@@ -452,6 +466,12 @@ def train(cfg: DaggerConfig) -> dict:
             if _stopped_by_rule(state, cfg):
                 print(f"{run_dir} is finished: {_finished_because(state, cfg)}", flush=True)
                 return state
+        if state.get("initial_check"):  # a warm start's student is the bar its own rounds must pass
+            torch.save(acting.state_dict(), weights)
+            state["best_validation"], state["best_validation_spl"] = _validation_check(workers, weights, state["round"], cfg, n_val)
+            state["initial_check"] = False
+            _save(run_dir / "best.pt", _payload(net, opt, cfg, state, rng, average, scan))
+            print(f"initial student ({cfg.init_from}) on {n_val} validation episodes: {state['best_validation']:.2f}", flush=True)
         while state["round"] < cfg.rounds:
             t0 = time.perf_counter()
             r = state["round"]
@@ -776,6 +796,15 @@ def main(argv=None) -> None:
             _training_episodes(cfg, Path(cfg.run_dir))
     except ValueError as e:
         p.error(str(e))
+    if not ship_only and (cfg.init_from or cfg.prior_pools) and not (Path(cfg.run_dir) / "last.pt").exists():
+        try:  # a new warm-started run: its checkpoint and borrowed runs are checked before any worker starts
+            first = start_state(cfg, LocalRegionNet(cfg.net))["round"]
+            borrowed_rounds(cfg)
+        except ValueError as e:
+            p.error(str(e))
+        if cfg.rounds <= first:
+            p.error(f"--rounds counts from the initial student's round ({first}): ask for more than that, "
+                    f"e.g. --rounds {first + 10}")
     if not ship_only:
         train(cfg)
     if ship_after or ship_only:

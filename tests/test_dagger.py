@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import math
 import re
@@ -1069,6 +1070,12 @@ def test_a_warm_started_stretch_drives_from_its_first_round_on_a_borrowed_pool_a
     assert more["env_steps"] - state["env_steps"] == sum(len(e["label"]) for e in dagger._load_round(tmp_path / "w" / "data" / "round_03"))
     assert json.loads((tmp_path / "w" / "log.jsonl").read_text().splitlines()[-1])["pool_steps"] > rows[-1]["pool_steps"]
     assert first["config"]["task"] == warm.task
+    meta = dagger.ship(tmp_path / "w", tmp_path / "models")
+    assert meta["warm_start"]["init_from_sha256"] == hashlib.sha256((tmp_path / "a" / "best.pt").read_bytes()).hexdigest()
+    assert meta["warm_start"]["prior_pools"] == [str(tmp_path / "a"), str(tmp_path / "b")]
+    assert f"region1 is a warm start (`warm_start.py`): from the student whose checkpoint hashes to `{meta['warm_start']['init_from_sha256'][:12]}`" \
+        in (tmp_path / "models" / "README.md").read_text()
+    assert meta["env_steps_total"] == more["env_steps"]
     # bad input: a borrowed run of another teacher, a missing checkpoint, too few rounds, the run's own folder
     other = json.loads((tmp_path / "b" / "config.json").read_text())
     (tmp_path / "b" / "config.json").write_text(json.dumps(dict(other, expert_min_clearance=0.5)))

@@ -636,6 +636,9 @@ def ship(run_dir: str | Path, models_dir: Path | None = None, best_name: str = "
                 rounds_total=st["round"], wall_s_total=round(st["wall_s"], 1))
     if "selected_on" in best["state"]:
         meta["selected_on"] = best["state"]["selected_on"]
+    if cfg.init_from or cfg.prior_pools:  # a warm start's lineage (`warm_start.py`)
+        meta["warm_start"] = dict(init_from=cfg.init_from, init_from_sha256=best["state"].get("init_from_sha256"),
+                                  prior_pools=[p for p in cfg.prior_pools.split(",") if p])
     if "refit" in st:
         meta.update(refit_source=st["refit"]["source"], refit_chunk_at_best=best["state"]["chunk"])
     (logs / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -655,6 +658,11 @@ def write_models_readme(models_dir: Path) -> Path:
                  f"validation pool (`{m['selected_on']['episodes_file']}`, hash `{m['selected_on']['episodes_hash'][:12]}`): "
                  f"{m['selected_on']['success']:.1%} success, SPL {m['selected_on']['spl']:.3f}; the rule: "
                  f"{m['selected_on']['rule']}." for name, m in metas.items() if m.get("selected_on")]
+    # a warm start names the bytes it started from: the path may hold another model by now
+    selection += [f"{name} is a warm start (`warm_start.py`): from the student whose checkpoint hashes to "
+                  f"`{(w['init_from_sha256'] or '?')[:12]}` (`{w['init_from']}` when it ran), its pool joined by the labelled rounds of "
+                  f"{', '.join(f'`{p}`' for p in w['prior_pools']) or 'no other run'}; the env steps and expert labels count theirs."
+                  for name, m in metas.items() if (w := m.get("warm_start"))]
     selection += [""] if selection else []
     text = "\n".join([
         "# Shipped DAgger models" + (" with a memory input" if memory else ""), "",

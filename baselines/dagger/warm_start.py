@@ -22,6 +22,7 @@ data of every round they count.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 # options that decide which states a pool holds and how the teacher labelled them
@@ -93,6 +94,8 @@ def start_state(cfg, net) -> dict:
             raise ValueError(f"--init-from: {path} holds a network of {', '.join(f'{k} {saved[k]}' for k in shape)}; "
                              f"start this run with the same --net-* options")
         net.load_state_dict(ck["model"])
+        # the path may later hold another model (a shipped one replaced): the bytes name what it started from
+        state["init_from_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
         if path.resolve().parent not in {d.resolve() for d in prior_dirs(cfg)}:  # else that run's last.pt counts it
             state.update({k: ck["state"].get(k, 0) for k in COUNTERS})
         # its round count is past the beta schedule, so the stretch is student-driven from round one

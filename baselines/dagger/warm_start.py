@@ -96,7 +96,7 @@ def start_state(cfg, net) -> dict:
         net.load_state_dict(ck["model"])
         # the path may later hold another model (a shipped one replaced): the bytes name what it started from
         state["init_from_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
-        if path.resolve().parent not in {d.resolve() for d in prior_dirs(cfg)}:  # else that run's last.pt counts it
+        if not {d.resolve() for d in prior_dirs(cfg)} & set(path.resolve().parents):  # else that run's last.pt counts it
             state.update({k: ck["state"].get(k, 0) for k in COUNTERS})
         # its round count is past the beta schedule, so the stretch is student-driven from round one
         state.update(round=ck["state"]["round"], first_round=ck["state"]["round"], initial_check=True)

@@ -1083,7 +1083,8 @@ def test_a_warm_started_stretch_drives_from_its_first_round_on_a_borrowed_pool_a
             (["--prior-pools", str(tmp_path / "b")], "collected other data than this run would: expert_min_clearance 0.5"),
             (["--init-from", str(tmp_path / "nothing.pt")], "--init-from: no checkpoint at"),
             (["--init-from", str(tmp_path / "a" / "best.pt"), "--rounds", "1"], "--rounds counts from the initial student's round (1)"),
-            (["--prior-pools", str(tmp_path / "new")], "is not a DAgger run folder")):
+            (["--prior-pools", str(tmp_path / "new")], "is not a DAgger run folder"),
+            (["--prior-pools", str(tmp_path / "w")], "is itself a warm start")):
         with pytest.raises(SystemExit):
             dagger.main(["--run-dir", str(tmp_path / "new"), *argv])
         assert message in capsys.readouterr().err

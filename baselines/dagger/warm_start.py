@@ -47,6 +47,9 @@ def _run_state(run: Path, cfg) -> tuple[dict, dict]:
     if run.resolve() == Path(cfg.run_dir).resolve():
         raise ValueError(f"--prior-pools: {run} is this run's own folder; name other runs of {cfg.task}")
     other = json.loads((run / "config.json").read_text())
+    if other.get("init_from") or other.get("prior_pools"):  # its counters and rounds already hold other runs'
+        raise ValueError(f"--prior-pools: {run} is itself a warm start (its budget counts the runs it started from "
+                         f"or borrowed); borrow those runs instead")
     mine = {k: getattr(cfg, k) for k in MUST_MATCH}
     differ = [f"{k} {other.get(k)!r} (this run: {mine[k]!r})" for k in MUST_MATCH if other.get(k, mine[k]) != mine[k]]
     if differ:

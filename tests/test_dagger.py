@@ -836,6 +836,16 @@ def test_fine_tune_cli_checks_lr_regions_and_a_missing_run(tmp_path, capsys):
     assert "parent.pt is missing: run the fine-tuning of region 4 first" in capsys.readouterr().err
 
 
+def test_fine_tune_cli_passes_its_seed_and_defaults_to_the_regions_index(tmp_path, monkeypatch):
+    from factorynav.baselines.dagger import fine_tune
+
+    seeds = []
+    monkeypatch.setattr("factorynav.baselines.lstm_ppo.train.train", lambda cfg: seeds.append(cfg.seed))
+    assert fine_tune.main(["--regions", "1", "--run-root", str(tmp_path / "a"), "--seed", "11"]) == 0
+    assert fine_tune.main(["--regions", "1", "--run-root", str(tmp_path / "b")]) == 0
+    assert seeds == [11, 1]
+
+
 def test_an_ensemble_averages_its_members_and_ships_with_their_budgets(tmp_path):
     """`lstm_dagger_ensemble`: every member keeps its own LSTM state and the command is the mean of
     their actions, so two copies of one model drive exactly as that model; two different models

@@ -193,6 +193,7 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="evaluation processes of the validation gate")
     p.add_argument("--gate-episodes-file", metavar="PATH", help="gate on this derived file's validation episodes "
                    "(`factorynav validation-pool`) instead of the split's 100")
+    p.add_argument("--seed", type=int, default=None, help="the runs' seed (default: each region's index, as the shipped runs)")
     p.add_argument("--lr", type=float, default=FINE_TUNE["lr"], help=f"learning rate (default {FINE_TUNE['lr']})")
     p.add_argument("--action-dist", choices=ACTION_DISTRIBUTIONS, default="clipped_gaussian",
                    help="the policy's action distribution while fine-tuning (default clipped_gaussian, as the "
@@ -220,7 +221,7 @@ def main(argv=None) -> int:
             from factorynav.baselines.lstm_ppo.train import TrainConfig, train
 
             for r in regions:  # one after another: each run already keeps two env processes busy
-                train(TrainConfig(**run_config(r, Path(args.run_root), action_dist=args.action_dist, **overrides)))
+                train(TrainConfig(**run_config(r, Path(args.run_root), seed=args.seed, action_dist=args.action_dist, **overrides)))
         if args.ship or args.ship_only or args.gate_only:
             for r in regions:
                 gate = validation_gate(r, Path(args.run_root), workers=args.workers, episodes_file=args.gate_episodes_file)

@@ -36,8 +36,8 @@ def prior_dirs(cfg) -> list[Path]:
     return [Path(p) for p in cfg.prior_pools.split(",") if p.strip()]
 
 
-def _run_state(run: Path, cfg) -> tuple[dict, dict]:
-    """A borrowed run's config and counters, refused when it is not a compatible finished run."""
+def _run_state(run: Path, cfg) -> dict:
+    """A borrowed run's counters, refused when it is not a compatible finished run."""
     import json
 
     from factorynav.baselines.lstm_ppo.train import load_checkpoint
@@ -54,7 +54,7 @@ def _run_state(run: Path, cfg) -> tuple[dict, dict]:
     differ = [f"{k} {other.get(k)!r} (this run: {mine[k]!r})" for k in MUST_MATCH if other.get(k, mine[k]) != mine[k]]
     if differ:
         raise ValueError(f"--prior-pools: {run} collected other data than this run would: {'; '.join(differ)}")
-    return other, load_checkpoint(run / "last.pt")["state"]
+    return load_checkpoint(run / "last.pt")["state"]
 
 
 def borrowed_rounds(cfg) -> list[Path]:
@@ -63,7 +63,7 @@ def borrowed_rounds(cfg) -> list[Path]:
 
     rounds = []
     for run in prior_dirs(cfg):
-        _, state = _run_state(run, cfg)
+        state = _run_state(run, cfg)
         found = [round_data(run / "data", k) for k in range(state["round"])]
         missing = [k for k, f in enumerate(found) if f is None]
         if missing:
@@ -75,8 +75,7 @@ def borrowed_rounds(cfg) -> list[Path]:
 
 def start_state(cfg, net) -> dict:
     """A new run's counters (and, with `init_from`, the student's weights loaded into `net`)."""
-    from factorynav.baselines.lstm_ppo.model import SHAPE_LIMITS, NetConfig
-    from factorynav.baselines.lstm_ppo.train import load_checkpoint
+    from factorynav.baselines.lstm_ppo.train import load_checkpoint, network_mismatch
 
     state = dict.fromkeys(COUNTERS, 0)
     state.update(round=0, first_round=0, initial_check=False)
@@ -89,22 +88,18 @@ def start_state(cfg, net) -> dict:
         if ck.get("recipe") != "dagger" or ck["config"].get("task") != cfg.task:
             raise ValueError(f"--init-from: {path} is a {ck.get('recipe')!r} model of {ck['config'].get('task')!r}; "
                              f"this run needs a DAgger student of {cfg.task}")
-        import dataclasses
-
-        saved = dict(dataclasses.asdict(NetConfig()), **ck["config"].get("net", {}))
-        shape = [*SHAPE_LIMITS, "memory_beams"]
-        if any(saved[k] != getattr(net.cfg, k) for k in shape):
-            raise ValueError(f"--init-from: {path} holds a network of {', '.join(f'{k} {saved[k]}' for k in shape)}; "
-                             f"start this run with the same --net-* options")
+        mismatch = network_mismatch(ck, net)
+        if mismatch:
+            raise ValueError(f"--init-from: {path} {mismatch}: start this run with the same --net-* options")
         net.load_state_dict(ck["model"])
         # the path may later hold another model (a shipped one replaced): the bytes name what it started from
         state["init_from_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
         if not {d.resolve() for d in prior_dirs(cfg)} & set(path.resolve().parents):  # else that run's last.pt counts it
             state.update({k: ck["state"].get(k, 0) for k in COUNTERS})
-        # its round count is past the beta schedule, so the stretch is student-driven from round one
+        # the round counter goes on from the checkpoint's; beta is 0 throughout (`DaggerConfig.beta`)
         state.update(round=ck["state"]["round"], first_round=ck["state"]["round"], initial_check=True)
     for run in prior_dirs(cfg):
-        _, other = _run_state(run, cfg)
+        other = _run_state(run, cfg)
         for k in COUNTERS:
             state[k] += other.get(k, 0)
     return state

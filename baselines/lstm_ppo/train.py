@@ -144,6 +144,17 @@ def _rng_state(rng: np.random.Generator) -> dict:
     return dict(numpy=rng.bit_generator.state, torch=torch.get_rng_state())
 
 
+def network_mismatch(ck: dict, net) -> str | None:
+    """How a checkpoint's network shape differs from `net`'s (None when it fits), said as
+    "holds a network of ...; this run asks for ..." for the caller's own advice to follow."""
+    saved = dict(dataclasses.asdict(NetConfig()), **ck["config"].get("net", {}))
+    shape = [*SHAPE_LIMITS, "memory_beams"]
+    if all(saved[k] == getattr(net.cfg, k) for k in shape):
+        return None
+    return (f"holds a network of {', '.join(f'{k} {saved[k]}' for k in shape)}; this run asks for "
+            f"{', '.join(f'{k} {getattr(net.cfg, k)}' for k in shape)}")
+
+
 def resume_checkpoint(last: Path, task: str, net, opt) -> dict | None:
     """A run's `last.pt` loaded into `net` and `opt` (None when the run is new); refused when it
     belongs to another task. Shared by the PPO and DAgger trainers."""
@@ -152,12 +163,10 @@ def resume_checkpoint(last: Path, task: str, net, opt) -> dict | None:
     ck = load_checkpoint(last)
     if ck["config"]["task"] != task:
         raise ValueError(f"{last} belongs to a run on {ck['config']['task']}, not {task}")
-    saved = dict(dataclasses.asdict(NetConfig()), **ck["config"].get("net", {}))
-    shape = [*SHAPE_LIMITS, "memory_beams"]
-    if any(saved[k] != getattr(net.cfg, k) for k in shape):
-        raise ValueError(f"{last} holds a network of {', '.join(f'{k} {saved[k]}' for k in shape)}; this run asks for "
-                         f"{', '.join(f'{k} {getattr(net.cfg, k)}' for k in shape)}: resume with the run's own "
-                         f"network options (its config.json) or start a new --run-dir")
+    mismatch = network_mismatch(ck, net)
+    if mismatch:
+        raise ValueError(f"{last} {mismatch}: resume with the run's own network options (its config.json) or start "
+                         f"a new --run-dir")
     net.load_state_dict(ck["model"])
     opt.load_state_dict(ck["optimizer"])
     return ck
